@@ -1,0 +1,8 @@
+"""A numba Lax-Friedrichs solver of the HJI variational inequality: the ground truth."""
+
+from .memory import estimate_bytes
+from .settings import ACCURACY, SolverSettings
+from .solver import SOLVER_VERSION, SolverDiverged, solve, warmup
+
+__all__ = ["ACCURACY", "SOLVER_VERSION", "SolverDiverged", "SolverSettings", "estimate_bytes",
+           "solve", "warmup"]

@@ -1,0 +1,62 @@
+"""Estimate a solve's memory before allocating it, and refuse clearly if it will not fit."""
+
+from __future__ import annotations
+
+import os
+
+import numpy as np
+
+from reachbench.errors import ResourceError
+
+
+def available_memory() -> tuple[int, str]:
+    """Bytes of memory available now, and where the number came from."""
+    try:
+        with open("/proc/meminfo") as fh:
+            for line in fh:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024, "MemAvailable"
+    except OSError:
+        pass
+    try:
+        return os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE"), "free physical pages"
+    except (ValueError, OSError, AttributeError):
+        return 1 << 40, "unknown (assumed 1 TiB)"
+
+
+def estimate_bytes(grid, settings, n_saved: int, generic: bool = False) -> int:
+    """Peak bytes of a solve: saved slices, padded RK buffers and set-up temporaries."""
+    item = np.dtype(settings.dtype).itemsize
+    nodes = grid.size
+    padded = int(np.prod([n + 2 * settings.ghost_width for n in grid.shape]))
+    buffers = 2 if settings.rk_order == 1 else 3
+    total = n_saved * nodes * item + buffers * padded * item
+    total += 3 * nodes * 8  # float64 target, initial value and CFL rate during set-up
+    if generic:
+        total += (3 * grid.ndim + 4) * nodes * item  # derivative and Hamiltonian temporaries
+    return int(total)
+
+
+def _fmt(n: float) -> str:
+    for unit in ("B", "KiB", "MiB", "GiB", "TiB", "PiB"):
+        if n < 1024 or unit == "PiB":
+            return f"{n:.1f} {unit}"
+        n /= 1024
+    raise AssertionError
+
+
+def check_memory(grid, settings, n_saved: int, *, generic: bool, limit: float | None) -> int:
+    """Return the estimate; raise :class:`ResourceError` if it exceeds the limit."""
+    need = estimate_bytes(grid, settings, n_saved, generic)
+    if limit is None:
+        avail, source = available_memory()
+        limit, where = 0.8 * avail, f"80% of {source}"
+    else:
+        where = "the given memory limit"
+    if need > limit:
+        shape = "x".join(map(str, grid.shape))
+        raise ResourceError(
+            f"grid {shape} with {n_saved} saved time(s) needs an estimated {_fmt(need)}, "
+            f"over {_fmt(limit)} ({where}); use a smaller --grid, fewer --times, or --dtype float32"
+        )
+    return need

@@ -1,0 +1,19 @@
+"""reachbench: verify and benchmark Hamilton-Jacobi reachability solvers.
+
+The public surface is small and light to import (no torch, no numba):
+
+* :func:`make_system` and :data:`SYSTEMS` - the shared problem definitions;
+* :class:`Grid` and :class:`ValueFunction` - the hand-over between solvers and metrics.
+
+Solvers live in :mod:`gridsolver` (numba) and :mod:`neural` (PyTorch) and are
+imported only when used.
+"""
+
+from .grid import Grid
+from .systems import SYSTEMS, AbstractSystem, ControlAffineSystem, make_system
+from .value import ValueFunction
+
+__version__ = "0.1.0"
+
+__all__ = ["SYSTEMS", "AbstractSystem", "ControlAffineSystem", "Grid", "ValueFunction",
+           "__version__", "make_system"]

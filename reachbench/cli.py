@@ -1,0 +1,240 @@
+"""The ``reachbench`` command line.
+
+Exit codes: 0 success, 1 a check failed, 2 bad input (one line on stderr), 3 a
+computation diverged. Heavy packages (numba, torch) are imported only by the
+commands that need them, so ``reachbench --help`` answers at once.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime as _dt
+import logging
+import sys
+from pathlib import Path
+
+from .errors import ReachbenchError, UsageError
+
+ACCURACIES = ("low", "medium", "high", "very_high")
+PROFILES = ("quick", "paper", "ci")
+
+EPILOG_RUN = """examples:
+  reachbench run air3d --solvers grid,neural
+  reachbench run air3d --solvers grid --grid 101 --accuracy very_high --horizon 1.0 --out runs/air3d
+  reachbench run integrator2d --set u_max=2 --set d_max=0.5 --grid 201 --accuracy low
+"""
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with one-line errors (no usage dump) and exit code 2."""
+
+    def error(self, message: str):  # noqa: D401 - argparse API
+        self.exit(2, f"{self.prog}: error: {message} (see --help)\n")
+
+
+def _add_run(sub) -> None:
+    p = sub.add_parser(
+        "run", help="solve a system with one or more solvers and write a run folder",
+        description="Solve SYSTEM with the chosen solvers and write a run folder: value "
+                    "files, figures, metrics.csv and manifest.json.",
+        epilog=EPILOG_RUN, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("system", help="system name (see `reachbench list systems`)")
+    p.add_argument("--solvers", default="grid",
+                   help="comma-separated solvers, e.g. grid,neural. Default: %(default)r")
+    p.add_argument("--grid", default="101", metavar="N[,N...]",
+                   help="nodes per axis: one number for every axis or one per axis. Default: %(default)r")
+    p.add_argument("--accuracy", choices=ACCURACIES, default="very_high",
+                   help="grid scheme preset: low=first/RK1, medium=ENO2/RK2, high=WENO3/RK3, "
+                        "very_high=WENO5/RK3. Default: %(default)r")
+    p.add_argument("--horizon", type=float, default=None,
+                   help="time horizon T (default: the system's)")
+    p.add_argument("--times", type=int, default=11,
+                   help="number of equally spaced saved times in [0, T]. Default: %(default)r")
+    p.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
+                   help="override a system parameter (repeatable), e.g. --set omega_max=2.5")
+    p.add_argument("--problem", choices=("brt", "brs", "brat"), default=None,
+                   help="BRT (clamp with the target), BRS (no clamp) or BRAT (needs an obstacle); "
+                        "default: the system's")
+    p.add_argument("--out", type=Path, default=None,
+                   help="run folder (default: RESULTS/runs/SYSTEM-YYYYmmdd-HHMMSS)")
+    p.add_argument("--results", type=Path, default=None,
+                   help="results folder holding the cache (default: $REACHBENCH_RESULTS or ./results)")
+    p.add_argument("--no-cache", action="store_true", help="neither read nor write cached results")
+    g = p.add_argument_group("grid solver")
+    g.add_argument("--dtype", choices=("float64", "float32"), default="float64",
+                   help="working precision. Default: %(default)r")
+    g.add_argument("--dissipation", choices=("global", "local"), default="global",
+                   help="Lax-Friedrichs dissipation bound. Default: %(default)r")
+    g.add_argument("--cfl", type=float, default=0.75, help="CFL number. Default: %(default)r")
+    g.add_argument("--threads", type=int, default=None,
+                   help="CPU threads for numba and torch (default: all cores)")
+    n = p.add_argument_group("neural solver")
+    n.add_argument("--profile", choices=PROFILES, default="quick",
+                   help="training profile: quick (CPU, minutes), paper (GPU), ci (seconds). "
+                        "Default: %(default)r")
+    n.add_argument("--device", default="cpu", help="torch device, cpu or cuda. Default: %(default)r")
+    n.add_argument("--seed", type=int, default=0, help="random seed. Default: %(default)r")
+    n.add_argument("--resume", action="store_true", help="continue an interrupted training run")
+    n.add_argument("--checkpoint", type=Path, default=None,
+                   help="evaluate this trained model instead of training one")
+    n.add_argument("--checkpoint-format", choices=("native", "deepreach"), default="native",
+                   help="layout of --checkpoint. Default: %(default)r")
+    n.add_argument("--neural-set", action="append", default=[], metavar="NAME=VALUE",
+                   help="override a training setting of the profile (repeatable), e.g. --neural-set steps=5000")
+
+
+def _add_list(sub) -> None:
+    p = sub.add_parser("list", help="list systems or solvers",
+                       description="List the registered systems (with parameters) or solvers.")
+    p.add_argument("what", choices=("systems", "solvers"))
+
+
+def _add_warmup(sub) -> None:
+    sub.add_parser("warmup", help="compile the numba kernels once (they are cached on disk)",
+                   description="Compile (or load from numba's on-disk cache) the grid kernels.")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(
+        prog="reachbench",
+        description="Verify and benchmark Hamilton-Jacobi reachability solvers.",
+        epilog="Run `reachbench COMMAND --help` for each command's options.")
+    parser.add_argument("-v", "--verbose", action="count", default=0, help="more log output")
+    parser.add_argument("-q", "--quiet", action="store_true", help="only errors")
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    _add_run(sub)
+    _add_list(sub)
+    _add_warmup(sub)
+    from . import commands
+
+    commands.add_parsers(sub)
+    return parser
+
+
+def _configure_logging(verbose: int, quiet: bool) -> None:
+    level = logging.ERROR if quiet else (
+        logging.DEBUG if verbose > 1 else logging.INFO if verbose or sys.stderr.isatty()
+        else logging.WARNING)
+    handler = logging.StreamHandler(sys.stderr)
+    handler.setFormatter(logging.Formatter("%(levelname)s %(name)s: %(message)s"))
+    for name in ("reachbench", "gridsolver", "neural"):
+        logger = logging.getLogger(name)
+        logger.handlers[:] = [handler]
+        logger.setLevel(level)
+        logger.propagate = False
+
+
+def _parse_overrides(items: list[str], flag: str) -> dict[str, str]:
+    out = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or not key.strip():
+            raise UsageError(f"{flag} {item!r}: expected NAME=VALUE")
+        out[key.strip()] = value.strip()
+    return out
+
+
+def _parse_grid(text: str) -> tuple[int, ...] | int:
+    try:
+        sizes = tuple(int(s) for s in text.split(","))
+    except ValueError:
+        raise UsageError(f"--grid {text!r}: expected a positive integer or a comma-separated list") from None
+    for s in sizes:
+        if s <= 0:
+            raise UsageError(f"--grid {text!r}: grid sizes must be positive integers")
+    return sizes[0] if len(sizes) == 1 else sizes
+
+
+def cmd_run(args) -> int:
+    from .runner import RunRequest, execute
+    from .solvers import parse_solvers
+    from .store import default_results_dir
+    from .systems import make_system
+    from .tables import summary
+
+    overrides = _parse_overrides(args.set, "--set")
+    if args.horizon is not None:
+        if not args.horizon > 0:
+            raise UsageError(f"--horizon {args.horizon}: must be a positive number of seconds")
+        overrides["horizon"] = args.horizon
+    system = make_system(args.system, overrides)
+    solvers = parse_solvers(args.solvers)
+    if args.threads is not None and args.threads < 1:
+        raise UsageError(f"--threads {args.threads}: must be a positive integer")
+    results = args.results or default_results_dir()
+    stamp = _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
+    out = args.out or results / "runs" / f"{system.name}-{stamp}"
+    options = {
+        "accuracy": args.accuracy, "dtype": args.dtype, "dissipation": args.dissipation,
+        "cfl": args.cfl, "threads": args.threads, "problem": args.problem,
+        "profile": args.profile, "device": args.device, "seed": args.seed, "resume": args.resume,
+        "checkpoint": str(args.checkpoint) if args.checkpoint else None,
+        "checkpoint_format": args.checkpoint_format,
+        "neural_overrides": _parse_overrides(args.neural_set, "--neural-set"),
+    }
+    request = RunRequest.build(system, solvers, _parse_grid(args.grid), args.times, out,
+                               options=options, use_cache=not args.no_cache,
+                               results_dir=results, progress=sys.stderr.isatty() and not args.quiet)
+    _validate_options(request)
+    ctx = execute(request)
+    print(summary(ctx))
+    return 0
+
+
+def _validate_options(request) -> None:
+    """Reject bad solver options before a folder exists (each solver checks its own)."""
+    if "grid" in request.solvers:
+        from .runners.grid import settings_from_options
+
+        settings_from_options(request.options)
+    if "neural" in request.solvers:
+        from .runners.neural import validate_options
+
+        validate_options(request)
+
+
+def cmd_list(args) -> int:
+    from .solvers import SOLVERS
+    from .systems import SYSTEMS, parameter_table
+
+    if args.what == "solvers":
+        for s in SOLVERS.values():
+            print(f"{s.name:8s} {s.description}")
+        return 0
+    for name, cls in SYSTEMS.items():
+        print(f"{name}: {cls.description}")
+        print(f"  axes: {', '.join(cls.axis_names)}"
+              + (f" (periodic: {', '.join(cls.axis_names[i] for i in cls.periodic_axes)})"
+                 if cls.periodic_axes else ""))
+        for pname, default, help_ in parameter_table(cls):
+            print(f"    {pname:10s} = {default!r:8}  {help_}")
+    return 0
+
+
+def cmd_warmup(args) -> int:
+    import gridsolver
+
+    gridsolver.warmup(("float64", "float32"))
+    print("grid kernels compiled and cached")
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    _configure_logging(args.verbose, args.quiet)
+    from . import commands
+
+    handlers = {"run": cmd_run, "list": cmd_list, "warmup": cmd_warmup, **commands.HANDLERS}
+    try:
+        return handlers[args.command](args)
+    except ReachbenchError as exc:
+        print(f"reachbench: error: {exc}", file=sys.stderr)
+        return exc.exit_code
+    except KeyboardInterrupt:
+        print("reachbench: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,1 @@
+"""Adapters between the run pipeline and each solver package (imported lazily)."""

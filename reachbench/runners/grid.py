@@ -1,0 +1,102 @@
+"""The ``grid`` solver in a run: solve (or reuse the cached solve) and record it."""
+
+from __future__ import annotations
+
+import logging
+import os
+import shutil
+import time
+from pathlib import Path
+
+from ..runner import RunContext
+from ..store import digest, source_hash, system_source_hash
+
+log = logging.getLogger(__name__)
+
+
+def settings_from_options(options):
+    from gridsolver import SolverSettings
+
+    return SolverSettings.with_accuracy(
+        options.get("accuracy", "very_high"),
+        dtype=options.get("dtype", "float64"),
+        dissipation=options.get("dissipation", "global"),
+        cfl=float(options.get("cfl", 0.75)),
+        threads=options.get("threads"),
+    )
+
+
+def cache_spec(system, grid, times, settings, problem: str) -> dict:
+    """Everything that determines a grid solution (the cache key is its digest)."""
+    import gridsolver
+
+    solver_files = [os.path.join(os.path.dirname(gridsolver.__file__), f)
+                    for f in sorted(os.listdir(os.path.dirname(gridsolver.__file__)))
+                    if f.endswith(".py")]
+    return {
+        "solver": "grid",
+        "solver_version": gridsolver.SOLVER_VERSION,
+        "solver_source": source_hash(solver_files),
+        "system": system.name,
+        "system_source": system_source_hash(system),
+        "parameters": system.parameters(),
+        "grid": grid.to_dict(),
+        "times": [float(t) for t in times],
+        "settings": settings.to_dict(),
+        "problem": problem,
+    }
+
+
+def solve_cached(ctx: RunContext):
+    """The reference value function for this run, from the cache when possible."""
+    from gridsolver import solve
+
+    req = ctx.request
+    settings = settings_from_options(req.options)
+    problem = req.options.get("problem") or req.system.default_problem
+    spec = cache_spec(req.system, req.grid, req.times, settings, problem)
+    key = digest(spec)
+    vf = ctx.store.get("grid", spec) if req.use_cache else None
+    if vf is not None:
+        ctx.note(f"grid: reused cached ground truth {key[:12]} ({ctx.store.path('grid', key)})")
+        return vf, key, True
+    started = time.perf_counter()
+    vf = solve(req.system, req.grid, req.times, settings, problem=problem, progress=req.progress)
+    log.info("grid solve took %.2f s", time.perf_counter() - started)
+    if req.use_cache:
+        ctx.store.put("grid", spec, vf)
+        vf = ctx.store.get("grid", spec) or vf
+    ctx.note(f"grid: solved {req.system.name} on {'x'.join(map(str, req.grid.shape))} "
+             f"({settings.scheme}/RK{settings.rk_order}, {vf.metadata['n_steps']} steps, "
+             f"{vf.metadata['wall_time_s']:.1f} s)")
+    return vf, key, False
+
+
+def run(ctx: RunContext) -> None:
+    from ..figures import plot_value_slice
+
+    vf, key, hit = solve_cached(ctx)
+    ctx.values["grid"] = vf
+    ctx.models["grid"] = vf
+    folder = ctx.solver_dir("grid")
+    target = folder / "value.npz"
+    cached = ctx.store.path("grid", key)
+    if hit or cached.exists():
+        _link_or_copy(cached, target)
+    else:
+        vf.save(target)
+    plot_value_slice(vf, ctx.system, folder / "slice.png", title="grid solver")
+    meta = vf.metadata
+    ctx.add_metric("grid", "solve_time", meta["wall_time_s"], "s")
+    ctx.add_metric("grid", "cache_hit", float(hit), "bool")
+    ctx.add_metric("grid", "time_steps", meta["n_steps"], "count")
+    ctx.add_metric("grid", "grid_points", ctx.request.grid.size, "count")
+    ctx.add_metric("grid", "brt_volume_fraction", float((vf.final <= 0).mean()), "fraction")
+    ctx.manifest["grid_solver"] = {"cache_key": key, "cache_hit": hit, **meta}
+
+
+def _link_or_copy(src: Path, dst: Path) -> None:
+    try:
+        os.link(src, dst)
+    except OSError:
+        shutil.copyfile(src, dst)
