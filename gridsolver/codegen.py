@@ -28,7 +28,7 @@ from pathlib import Path
 from reachbench.io import write_text
 
 #: Bump when the generated source changes (part of the file name).
-CODEGEN_VERSION = "2"
+CODEGEN_VERSION = "3"
 
 
 @dataclass(frozen=True)
@@ -97,7 +97,7 @@ def stage(vin, vbase, out, a_base, b_new, dt, shape, pstr, g, sc, ep, offs, K, P
     halo = g * pstr[0]
     ncoef = coff.shape[0]
     per = (n_segments + nchunks - 1) // nchunks
-    half, zero = K[0], K[0] - K[0]
+    half, zero, one = K[0], K[0] - K[0], K[0] + K[0]
     c3, c4, c5, c6, c7, c11, c13 = K[13], K[14], K[15], K[16], K[17], K[18], K[19]
 {offset_locals}
 {param_locals}
@@ -119,7 +119,7 @@ def _deriv_block(d: int, scheme: str) -> list[str]:
     """Lines computing ``p{d}`` (central) and ``h{d}`` (half jump) at node ``k``.
 
     Differences are undivided; ``sc{d}`` folds in ``1/2``, the spacing and the pair
-    function's scale, ``ep{d}`` is the WENO epsilon scaled to undivided differences.
+    function's scale, ``ep{d}`` is ``1 / eps`` with the WENO epsilon scaled to undivided differences.
     """
     width = {"first": 1, "eno2": 2, "weno3": 2, "weno5": 3}[scheme]
     lines = [f"v{d}_{m} = w[k + o{d}_{m}]" for m in range(2 * width + 1)]
@@ -136,10 +136,10 @@ def _deriv_block(d: int, scheme: str) -> list[str]:
         ]
         lm, rp = f"lm{d}", f"rp{d}"
     elif scheme == "weno3":
-        lines.append(f"lm{d}, rp{d} = weno3_pair({', '.join(e)}, ep{d}, c3)")
+        lines.append(f"lm{d}, rp{d} = weno3_pair({', '.join(e)}, ep{d}, one, c3)")
         lm, rp = f"lm{d}", f"rp{d}"
     else:
-        lines.append(f"lm{d}, rp{d} = weno5_pair({', '.join(e)}, ep{d}, c3, c4, c5, c6, c7, c11, c13)")
+        lines.append(f"lm{d}, rp{d} = weno5_pair({', '.join(e)}, ep{d}, one, c3, c4, c5, c6, c7, c11, c13)")
         lm, rp = f"lm{d}", f"rp{d}"
     lines += [f"p{d} = sc{d} * ({lm} + {rp})", f"h{d} = sc{d} * ({rp} - {lm})"]
     return lines

@@ -85,14 +85,16 @@ def _weno3(a, b, c, K):
 
 
 @nb.njit(inline="always", **_JIT)
-def weno5_pair(a, b, c, d, e, f, eps, c3, c4, c5, c6, c7, c11, c13):
+def weno5_pair(a, b, c, d, e, f, ie, one, c3, c4, c5, c6, c7, c11, c13):
     """Left and right WENO5 derivatives at one node from six *undivided* differences.
 
-    ``a..f`` are ``v[j+1] - v[j]`` for ``j = i-3 .. i+2``. Both sides share their two
-    middle curvature terms. Results are 6x the derivative times the spacing (the
-    caller folds ``1 / (6 h)`` into one multiply). The smoothness indicators are
-    scaled by 12 and the epsilon by ``12 h^2``, which leaves the weights of the
-    textbook (divided-difference, ``eps = 1e-6``) scheme unchanged. ``cN`` is the
+    ``a..f`` are ``v[j+1] - v[j]`` for ``j = i-3 .. i+2``; both sides share their two
+    middle curvature terms. Returns 6x the derivatives times the spacing (the caller
+    folds ``1 / (6 h)`` into one multiply). Each smoothness indicator enters as
+    ``1 + beta / eps`` (``ie = 1 / eps`` for undivided differences, i.e. the
+    textbook ``eps = 1e-6`` on divided ones times ``12 h^2`` for the scaled
+    indicators): the weights are unchanged, and the division-free products below
+    stay >= 1, so float32 cannot underflow to 0/0 on fine grids. ``cN`` is the
     constant N in the working precision.
     """
     t0 = a - b - b + c
@@ -107,12 +109,12 @@ def weno5_pair(a, b, c, d, e, f, eps, c3, c4, c5, c6, c7, c11, c13):
     w1 = f - c4 * e + c3 * d
     w2 = e - c
     w3 = c3 * d - c4 * c + b
-    ls1 = c13 * t0 * t0 + c3 * u1 * u1 + eps
-    ls2 = k1 + c3 * u2 * u2 + eps
-    ls3 = k2 + c3 * u3 * u3 + eps
-    rs1 = c13 * t3 * t3 + c3 * w1 * w1 + eps
-    rs2 = k2 + c3 * w2 * w2 + eps
-    rs3 = k1 + c3 * w3 * w3 + eps
+    ls1 = (c13 * t0 * t0 + c3 * u1 * u1) * ie + one
+    ls2 = (k1 + c3 * u2 * u2) * ie + one
+    ls3 = (k2 + c3 * u3 * u3) * ie + one
+    rs1 = (c13 * t3 * t3 + c3 * w1 * w1) * ie + one
+    rs2 = (k2 + c3 * w2 * w2) * ie + one
+    rs3 = (k1 + c3 * w3 * w3) * ie + one
     ls1 = ls1 * ls1
     ls2 = ls2 * ls2
     ls3 = ls3 * ls3
@@ -138,12 +140,15 @@ def weno5_pair(a, b, c, d, e, f, eps, c3, c4, c5, c6, c7, c11, c13):
 
 
 @nb.njit(inline="always", **_JIT)
-def weno3_pair(a, b, c, d, eps, c3):
-    """Left and right WENO3 derivatives (times 2h) from four undivided differences."""
-    ls0 = (b - a) * (b - a) + eps
-    ls1 = (c - b) * (c - b) + eps
-    rs0 = (c - d) * (c - d) + eps
-    rs1 = (b - c) * (b - c) + eps
+def weno3_pair(a, b, c, d, ie, one, c3):
+    """Left and right WENO3 derivatives (times 2h) from four undivided differences.
+
+    Smoothness indicators enter as ``1 + beta / eps`` as in :func:`weno5_pair`.
+    """
+    ls0 = (b - a) * (b - a) * ie + one
+    ls1 = (c - b) * (c - b) * ie + one
+    rs0 = (c - d) * (c - d) * ie + one
+    rs1 = (b - c) * (b - c) * ie + one
     ls0 = ls0 * ls0
     ls1 = ls1 * ls1
     rs0 = rs0 * rs0

@@ -258,7 +258,8 @@ class _Marcher:
         scheme = self.settings.scheme
         h = np.asarray(self.grid.spacings)
         self.scale = (0.5 * kernels.DERIVATIVE_SCALE[scheme] / h).astype(self.dtype)
-        self.eps = (kernels.EPS_SCALE[scheme] * kernels.WENO_EPS * h**2).astype(self.dtype)
+        eps = kernels.EPS_SCALE[scheme] * kernels.WENO_EPS * h**2
+        self.inv_eps = np.where(eps > 0, 1.0 / np.where(eps > 0, eps, 1.0), 0.0).astype(self.dtype)
         self.params = np.concatenate([t.u_par.T.ravel(), t.d_par.T.ravel(), [0.0]]).astype(self.dtype)
 
     def _interior_view(self, padded: np.ndarray) -> np.ndarray:
@@ -282,7 +283,7 @@ class _Marcher:
             s, f = self.tables.store, self.dtype.type
             self.kernels[clamp](
                 vin.reshape(-1), vbase.reshape(-1), out.reshape(-1), f(a), f(b), f(dt),
-                self.shape, self.pstr, self.g, self.scale, self.eps, self.offsets, self.K, self.params,
+                self.shape, self.pstr, self.g, self.scale, self.inv_eps, self.offsets, self.K, self.params,
                 s.data, s.offsets, s.strides, self.rows_per, self.n_segments, self.nchunks,
             )
         self._fill(out)

@@ -81,6 +81,39 @@ def _add_run(sub) -> None:
                    help="layout of --checkpoint. Default: %(default)r")
     n.add_argument("--neural-set", action="append", default=[], metavar="NAME=VALUE",
                    help="override a training setting of the profile (repeatable), e.g. --neural-set steps=5000")
+    n.add_argument("--deepreach-angle-alpha", type=float, default=None, metavar="A",
+                   help="DeepReach checkpoint: headings enter as angle/(A*pi). Default: 1.2")
+    n.add_argument("--deepreach-value-scale", type=float, default=None, metavar="S",
+                   help="DeepReach checkpoint: V = S*out + offset (value_var/value_normto). Default: 25")
+    n.add_argument("--deepreach-value-offset", type=float, default=None, metavar="O",
+                   help="DeepReach checkpoint: value_mean. Default: 0.25")
+    n.add_argument("--deepreach-tmin", type=float, default=None, metavar="T",
+                   help="DeepReach checkpoint: start of its time range. Default: 0")
+    n.add_argument("--deepreach-tmax", type=float, default=None, metavar="T",
+                   help="DeepReach checkpoint: end of its time range (tMax). Default: 1.1")
+    n.add_argument("--deepreach-form", choices=("vanilla", "exact"), default=None,
+                   help="DeepReach checkpoint: value form, vanilla (master) or exact "
+                        "(V = l + S*t*out). Default: vanilla")
+    r = p.add_argument_group("rollout verification (the comparison after the solvers)")
+    r.add_argument("--rollout-samples", type=int, default=None, metavar="N",
+                   help="initial states marked safe to roll out per solver; 0 switches rollouts off. "
+                        "Default: the scenario size N(eps, beta) (75,683; 409 with --profile ci)")
+    r.add_argument("--rollout-dt", type=float, default=None, metavar="DT",
+                   help="forward-Euler step in seconds; T/DT must be an integer. Default: 0.0025")
+    r.add_argument("--rollout-sampling", choices=("safe", "uniform"), default=None,
+                   help="draw states the solver marks safe (safe) or roll out a uniform sample and "
+                        "score its marked-safe part (uniform). Default: 'safe'")
+    r.add_argument("--rollout-disturbance", choices=("reference", "own", "both"), default=None,
+                   help="worst-case disturbance from the grid reference, from the solver's own "
+                        "value function, or both. Default: 'reference'")
+    r.add_argument("--rollout-epsilon", type=float, default=None, metavar="EPS",
+                   help="delta-level recovery: guaranteed violation rate. Default: 1e-3 (ci: 0.05)")
+    r.add_argument("--rollout-beta", type=float, default=None, metavar="BETA",
+                   help="delta-level recovery: confidence 1 - BETA. Default: 1e-16 (ci: 1e-4)")
+    r.add_argument("--rollout-rounds", type=int, default=None, metavar="R",
+                   help="delta-level recovery: most rounds; 0 switches it off. Default: 5 (ci: 2)")
+    r.add_argument("--rollout-seed", type=int, default=None,
+                   help="seed of the rollout sampling. Default: --seed")
 
 
 def _add_list(sub) -> None:
@@ -171,6 +204,12 @@ def cmd_run(args) -> int:
         "checkpoint": str(args.checkpoint) if args.checkpoint else None,
         "checkpoint_format": args.checkpoint_format,
         "neural_overrides": _parse_overrides(args.neural_set, "--neural-set"),
+        **{f"deepreach_{k}": getattr(args, f"deepreach_{k}")
+           for k in ("angle_alpha", "value_scale", "value_offset", "tmin", "tmax", "form")},
+        "rollout_samples": args.rollout_samples, "rollout_dt": args.rollout_dt,
+        "rollout_sampling": args.rollout_sampling, "rollout_disturbance": args.rollout_disturbance,
+        "rollout_epsilon": args.rollout_epsilon, "rollout_beta": args.rollout_beta,
+        "rollout_rounds": args.rollout_rounds, "rollout_seed": args.rollout_seed,
     }
     request = RunRequest.build(system, solvers, _parse_grid(args.grid), args.times, out,
                                options=options, use_cache=not args.no_cache,
@@ -182,15 +221,11 @@ def cmd_run(args) -> int:
 
 
 def _validate_options(request) -> None:
-    """Reject bad solver options before a folder exists (each solver checks its own)."""
-    if "grid" in request.solvers:
-        from .runners.grid import settings_from_options
+    """Every solver checks its options (and memory needs) before a folder exists."""
+    from .solvers import SOLVERS
 
-        settings_from_options(request.options)
-    if "neural" in request.solvers:
-        from .runners.neural import validate_options
-
-        validate_options(request)
+    for name in request.solvers:
+        SOLVERS[name].load().validate_options(request)
 
 
 def cmd_list(args) -> int:

@@ -113,7 +113,7 @@ def execute(request: RunRequest) -> RunContext:
         )
         for name in _ordered(request.solvers):
             started = time.perf_counter()
-            SOLVERS[name].load()(ctx)
+            SOLVERS[name].load().run(ctx)
             ctx.manifest["timings"][name] = time.perf_counter() - started
         from .evaluation import evaluate_run
 

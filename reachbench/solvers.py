@@ -1,15 +1,16 @@
 """Solver registry: a name, a one-line description and where its runner lives.
 
-Runners are imported only when a run uses them, so listing solvers or printing
-``--help`` never imports numba or torch. A new solver is one runner module plus
-one entry here.
+A runner module has ``validate_options(request)`` (raise ``UsageError`` before
+anything is written) and ``run(context)``. Runners are imported only when a run
+uses them, so listing solvers or printing ``--help`` never imports numba or torch.
+A new solver is one runner module plus one entry here.
 """
 
 from __future__ import annotations
 
 import importlib
-from collections.abc import Callable
 from dataclasses import dataclass
+from types import ModuleType
 
 from .errors import UsageError
 
@@ -18,20 +19,19 @@ from .errors import UsageError
 class SolverInfo:
     name: str
     description: str
-    runner: str  # "package.module:function", called as function(context)
+    runner: str  # module with ``validate_options(request)`` and ``run(context)``
 
-    def load(self) -> Callable:
-        module, _, func = self.runner.partition(":")
-        return getattr(importlib.import_module(module), func)
+    def load(self) -> ModuleType:
+        return importlib.import_module(self.runner)
 
 
 SOLVERS: dict[str, SolverInfo] = {
     s.name: s
     for s in (
         SolverInfo("grid", "numba Lax-Friedrichs HJI-VI grid solver (the ground truth)",
-                   "reachbench.runners.grid:run"),
+                   "reachbench.runners.grid"),
         SolverInfo("neural", "DeepReach: sine-MLP trained on the HJI-VI residual (PyTorch)",
-                   "reachbench.runners.neural:run"),
+                   "reachbench.runners.neural"),
     )
 }
 

@@ -26,6 +26,19 @@ def settings_from_options(options):
     )
 
 
+def validate_options(request) -> None:
+    """Scheme options, the problem and the memory estimate, before anything is written."""
+    from gridsolver.memory import check_memory
+
+    from ..errors import UsageError
+
+    settings = settings_from_options(request.options)
+    problem = request.options.get("problem") or request.system.default_problem
+    if problem == "brat" and not request.system.has_obstacle:
+        raise UsageError(f"--problem brat needs an obstacle, and {request.system.name} has none")
+    check_memory(request.grid, settings, len(request.times), generic=False, limit=None)
+
+
 def cache_spec(system, grid, times, settings, problem: str) -> dict:
     """Everything that determines a grid solution (the cache key is its digest)."""
     import gridsolver

@@ -7,11 +7,11 @@ from typing import Any
 
 from ..errors import UsageError
 from .air3d import Air3D
-from .analytic import Advection2D, Integrator1D, Integrator2D
+from .analytic import Advection2D, Integrator1D, Integrator2D, ReachAvoid1D
 from .base import AbstractSystem, Box, ControlAffineSystem, param
 
 SYSTEMS: dict[str, type[AbstractSystem]] = {
-    cls.name: cls for cls in (Air3D, Integrator1D, Integrator2D, Advection2D)
+    cls.name: cls for cls in (Air3D, Integrator1D, Integrator2D, Advection2D, ReachAvoid1D)
 }
 
 
@@ -71,6 +71,7 @@ __all__ = [
     "ControlAffineSystem",
     "Integrator1D",
     "Integrator2D",
+    "ReachAvoid1D",
     "make_system",
     "param",
     "parameter_table",

@@ -148,3 +148,55 @@ class Advection2D(ControlAffineSystem):
         if problem != "brs":
             raise NotImplementedError("advection2d has a closed form for the BRS only")
         return self.target((x[0] + self.c1 * tau, x[1] + self.c2 * tau), xp)
+
+
+@dataclass(frozen=True)
+class ReachAvoid1D(_Integrator):
+    """1-D reach-avoid: reach the interval |x| <= radius without entering an obstacle.
+
+    The obstacle ``[obstacle_lo, obstacle_hi]`` (``g > 0`` inside) sits to the right
+    of the target, so it blocks the states beyond it: in 1-D a path cannot go round.
+    """
+
+    name: ClassVar[str] = "reachavoid1d"
+    description: ClassVar[str] = "1-D reach-avoid: interval target, obstacle interval beside it (BRAT)"
+    axis_names: ClassVar[tuple[str, ...]] = ("x",)
+
+    obstacle_lo: float = param(1.0, "left end of the obstacle interval")
+    obstacle_hi: float = param(1.5, "right end of the obstacle interval")
+    horizon: float = param(2.0, "time horizon T")
+
+    def obstacle(self, x, xp):
+        centre = 0.5 * (self.obstacle_lo + self.obstacle_hi)
+        return 0.5 * (self.obstacle_hi - self.obstacle_lo) - xp.abs(x[0] - centre)
+
+    def exact_value(self, x, tau, problem, xp):
+        """``min_y max(l(y), max_{z between x and y} g(z))`` over reachable ``y``.
+
+        With closing speed ``c > 0`` the controller can reach (and hold) any ``y``
+        within ``c tau``; in 1-D the path from ``x`` to ``y`` is the segment between
+        them. Evaluated by dense enumeration of ``y`` (numpy only).
+        """
+        import numpy as np
+
+        if problem != "brat" or self.closing_speed <= 0:
+            raise NotImplementedError("reachavoid1d has a reference solution for the BRAT with c > 0")
+        x0 = np.asarray(x[0], dtype=float)
+        s = np.linspace(-1.0, 1.0, 4001) * self.closing_speed * tau
+        ys = x0[..., None] + s  # candidate end points, sorted along the last axis
+        g_path = np.empty_like(ys)
+        centre = ys.shape[-1] // 2  # s == 0: the start itself
+        g = self.obstacle((ys,), np)
+        # running max of g from the start outwards in both directions
+        g_path[..., centre:] = np.maximum.accumulate(g[..., centre:], axis=-1)
+        g_path[..., :centre + 1] = np.maximum.accumulate(g[..., centre::-1], axis=-1)[..., ::-1]
+        values = np.maximum(self.target((ys,), np), g_path)
+        return values.min(axis=-1)
+
+    def validate(self) -> None:
+        super().validate()
+        if not self.radius < self.obstacle_lo < self.obstacle_hi < self.extent:
+            raise ValueError(
+                f"need radius < obstacle_lo < obstacle_hi < extent, got {self.radius}, "
+                f"{self.obstacle_lo}, {self.obstacle_hi}, {self.extent}"
+            )
