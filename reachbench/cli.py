@@ -66,6 +66,8 @@ def _add_run(sub) -> None:
     g.add_argument("--dissipation", choices=("global", "local"), default="global",
                    help="Lax-Friedrichs dissipation bound. Default: %(default)r")
     g.add_argument("--cfl", type=float, default=0.75, help="CFL number. Default: %(default)r")
+    g.add_argument("--save", choices=("all", "last"), default="all",
+                   help="keep the values at every saved time or only at the horizon. Default: %(default)r")
     g.add_argument("--threads", type=int, default=None,
                    help="CPU threads for numba and torch (default: all cores)")
     n = p.add_argument_group("neural solver")
@@ -199,7 +201,7 @@ def cmd_run(args) -> int:
     out = args.out or results / "runs" / f"{system.name}-{stamp}"
     options = {
         "accuracy": args.accuracy, "dtype": args.dtype, "dissipation": args.dissipation,
-        "cfl": args.cfl, "threads": args.threads, "problem": args.problem,
+        "cfl": args.cfl, "threads": args.threads, "problem": args.problem, "save": args.save,
         "profile": args.profile, "device": args.device, "seed": args.seed, "resume": args.resume,
         "checkpoint": str(args.checkpoint) if args.checkpoint else None,
         "checkpoint_format": args.checkpoint_format,

@@ -36,10 +36,11 @@ def validate_options(request) -> None:
     problem = request.options.get("problem") or request.system.default_problem
     if problem == "brat" and not request.system.has_obstacle:
         raise UsageError(f"--problem brat needs an obstacle, and {request.system.name} has none")
-    check_memory(request.grid, settings, len(request.times), generic=False, limit=None)
+    n_saved = len(request.times) if request.options.get("save", "all") == "all" else 1
+    check_memory(request.grid, settings, n_saved, generic=False, limit=None)
 
 
-def cache_spec(system, grid, times, settings, problem: str) -> dict:
+def cache_spec(system, grid, times, settings, problem: str, save: str = "all") -> dict:
     """Everything that determines a grid solution (the cache key is its digest)."""
     import gridsolver
 
@@ -57,6 +58,7 @@ def cache_spec(system, grid, times, settings, problem: str) -> dict:
         "times": [float(t) for t in times],
         "settings": settings.to_dict(),
         "problem": problem,
+        "save": save,
     }
 
 
@@ -67,14 +69,16 @@ def solve_cached(ctx: RunContext):
     req = ctx.request
     settings = settings_from_options(req.options)
     problem = req.options.get("problem") or req.system.default_problem
-    spec = cache_spec(req.system, req.grid, req.times, settings, problem)
+    save = req.options.get("save", "all")
+    spec = cache_spec(req.system, req.grid, req.times, settings, problem, save)
     key = digest(spec)
     vf = ctx.store.get("grid", spec) if req.use_cache else None
     if vf is not None:
         ctx.note(f"grid: reused cached ground truth {key[:12]} ({ctx.store.path('grid', key)})")
         return vf, key, True
     started = time.perf_counter()
-    vf = solve(req.system, req.grid, req.times, settings, problem=problem, progress=req.progress)
+    vf = solve(req.system, req.grid, req.times, settings, problem=problem, progress=req.progress,
+               save_times=save)
     log.info("grid solve took %.2f s", time.perf_counter() - started)
     if req.use_cache:
         ctx.store.put("grid", spec, vf)
