@@ -28,7 +28,7 @@ from pathlib import Path
 from reachbench.io import write_text
 
 #: Bump when the generated source changes (part of the file name).
-CODEGEN_VERSION = "3"
+CODEGEN_VERSION = "4"
 
 
 @dataclass(frozen=True)
@@ -97,8 +97,8 @@ def stage(vin, vbase, out, a_base, b_new, dt, shape, pstr, g, sc, ep, offs, K, P
     halo = g * pstr[0]
     ncoef = coff.shape[0]
     per = (n_segments + nchunks - 1) // nchunks
-    half, zero, one = K[0], K[0] - K[0], K[0] + K[0]
-    c3, c4, c5, c6, c7, c11, c13 = K[13], K[14], K[15], K[16], K[17], K[18], K[19]
+    half, one, c3, c4, c5, c6, c7, c11, c13 = K[0], K[1], K[2], K[3], K[4], K[5], K[6], K[7], K[8]
+    zero = half - half
 {offset_locals}
 {param_locals}
     for ch in nb.prange(nchunks):

@@ -1,10 +1,14 @@
-"""numba kernels: upwind derivatives, the fused Lax-Friedrichs stage and ghost cells.
+"""numba building blocks: WENO/ENO derivatives, segments, coefficients, ghost cells.
+
+The fused stage kernel itself is generated per system structure
+(:mod:`gridsolver.codegen`) from these pieces; :func:`derivatives` serves the
+generic (non-affine) path.
 
 Arrays live in a padded layout (``g`` ghost layers per side of every axis), flat and
-C-ordered. A *row* is a line of nodes along the last (contiguous) axis; kernels
-loop over rows in parallel and, within a row, run short loops over the nodes that
-LLVM vectorises. Stencils along axis ``d`` read ``v[c + m * stride_d]``, which is
-contiguous across the row for every axis, so no gather is needed.
+C-ordered. A *row* is a line of nodes along the last (contiguous) axis, and a
+*segment* a run of consecutive rows that is contiguous in memory. Stencils along
+axis ``d`` read ``v[c + m * stride_d]``, contiguous across a segment for every axis,
+so the node loops vectorise without gathers.
 
 Floating constants come in through the array ``K`` (built by :func:`constants`) so
 that a float32 solve never promotes to float64 inside the hot loops.
@@ -22,66 +26,28 @@ SCHEME_CODE = {"first": 0, "eno2": 1, "weno3": 2, "weno5": 3}
 # fast-math: NaN checks must keep working on the ground truth.
 _JIT = dict(cache=True, error_model="numpy", fastmath={"contract", "nsz"})
 
-#: Jiang-Shu WENO epsilon (the value hj_reachability uses).
+#: Jiang-Shu WENO epsilon on divided differences (the value hj_reachability uses).
 WENO_EPS = 1e-6
-
-# Indices into K.
-_HALF, _EPS, _THIRD, _TWO_THIRDS, _SEVEN_SIXTHS, _ELEVEN_SIXTHS, _SIXTH, _FIVE_SIXTHS = range(8)
-_THIRTEEN_TWELFTHS, _QUARTER, _W1, _W2, _W3, _THREE, _FOUR = range(8, 15)
-_FIVE, _SIX, _SEVEN, _ELEVEN, _THIRTEEN = range(15, 20)
 
 #: Per scheme: the factor between the pair functions' output and the derivative
 #: times the spacing (the kernels multiply by ``factor / h``), and the epsilon scale.
 DERIVATIVE_SCALE = {"first": 1.0, "eno2": 1.0, "weno3": 0.5, "weno5": 1 / 6}
 EPS_SCALE = {"first": 0.0, "eno2": 0.0, "weno3": 1.0, "weno5": 12.0}
 
+#: The kernels' floating constants, in this order in ``K`` (see :func:`constants`).
+CONSTANTS = (0.5, 1.0, 3.0, 4.0, 5.0, 6.0, 7.0, 11.0, 13.0)
+
 
 def constants(dtype) -> np.ndarray:
     """The floating constants of the kernels, in the working precision."""
-    return np.array(
-        [0.5, WENO_EPS, 1 / 3, 2 / 3, 7 / 6, 11 / 6, 1 / 6, 5 / 6, 13 / 12, 0.25,
-         0.1, 0.6, 0.3, 3.0, 4.0, 5.0, 6.0, 7.0, 11.0, 13.0],
-        dtype=dtype,
-    )
+    return np.array(CONSTANTS, dtype=dtype)
 
 
-@nb.njit(inline="always", **_JIT)
-def _weno5(v1, v2, v3, v4, v5, K):
-    """Jiang-Shu WENO5 one-sided derivative from five consecutive differences."""
-    q1 = K[_THIRD] * v1 - K[_SEVEN_SIXTHS] * v2 + K[_ELEVEN_SIXTHS] * v3
-    q2 = -K[_SIXTH] * v2 + K[_FIVE_SIXTHS] * v3 + K[_THIRD] * v4
-    q3 = K[_THIRD] * v3 + K[_FIVE_SIXTHS] * v4 - K[_SIXTH] * v5
-    t1 = v1 - v2 - v2 + v3
-    t2 = v2 - v3 - v3 + v4
-    t3 = v3 - v4 - v4 + v5
-    u1 = v1 - K[_FOUR] * v2 + K[_THREE] * v3
-    u2 = v2 - v4
-    u3 = K[_THREE] * v3 - K[_FOUR] * v4 + v5
-    s1 = K[_THIRTEEN_TWELFTHS] * t1 * t1 + K[_QUARTER] * u1 * u1 + K[_EPS]
-    s2 = K[_THIRTEEN_TWELFTHS] * t2 * t2 + K[_QUARTER] * u2 * u2 + K[_EPS]
-    s3 = K[_THIRTEEN_TWELFTHS] * t3 * t3 + K[_QUARTER] * u3 * u3 + K[_EPS]
-    s1 = s1 * s1
-    s2 = s2 * s2
-    s3 = s3 * s3
-    # weights c_k / s_k, normalised; multiplied through by s1 s2 s3 to need one division
-    a1 = K[_W1] * s2 * s3
-    a2 = K[_W2] * s1 * s3
-    a3 = K[_W3] * s1 * s2
-    return (a1 * q1 + a2 * q2 + a3 * q3) / (a1 + a2 + a3)
-
-
-@nb.njit(inline="always", **_JIT)
-def _weno3(a, b, c, K):
-    """WENO3 one-sided derivative from three consecutive differences (a, b, c)."""
-    q0 = K[_HALF] * (K[_THREE] * b - a)
-    q1 = K[_HALF] * (b + c)
-    s0 = (b - a) * (b - a) + K[_EPS]
-    s1 = (c - b) * (c - b) + K[_EPS]
-    s0 = s0 * s0
-    s1 = s1 * s1
-    w0 = K[_THIRD] * s1
-    w1 = K[_TWO_THIRDS] * s0
-    return (w0 * q0 + w1 * q1) / (w0 + w1)
+def inverse_eps(scheme: str, spacings) -> np.ndarray:
+    """``1 / eps`` per axis for undivided differences (0 where unused)."""
+    h = np.asarray(spacings, dtype=np.float64)
+    eps = EPS_SCALE[scheme] * WENO_EPS * h**2
+    return np.where(eps > 0, 1.0 / np.where(eps > 0, eps, 1.0), 0.0)
 
 
 @nb.njit(inline="always", **_JIT)
@@ -160,63 +126,50 @@ def weno3_pair(a, b, c, d, ie, one, c3):
 
 
 @nb.njit(**_JIT)
-def row_derivatives(v, base, s, nk, inv_h, scheme, K, pm, pp):
-    """Left (``pm``) and right (``pp``) derivatives along stride ``s`` for one row.
+def row_derivatives(v, base, s, nk, f, ie, scheme, K, pm, pp):
+    """Left (``pm``) and right (``pp``) derivatives along stride ``s`` for ``nk`` nodes.
 
-    The stencil's shifted rows are taken as slices so that the loop index is the
-    only subscript: numba then drops its negative-index handling and LLVM vectorises.
+    ``f`` is ``DERIVATIVE_SCALE[scheme] / h`` and ``ie`` the axis' :func:`inverse_eps`.
+    The same pair functions as the generated kernels, so both paths agree to the bit.
+    Stencil rows are slices, so the loop index is the only subscript and LLVM vectorises.
     """
+    half, one, c3, c4, c5, c6, c7, c11, c13 = K[0], K[1], K[2], K[3], K[4], K[5], K[6], K[7], K[8]
+    w = 1 if scheme == 0 else (2 if scheme <= 2 else 3)
+    lo = base - w * s
+    v0 = v[lo:lo + nk]
+    v1 = v[lo + s:lo + s + nk]
+    v2 = v[lo + 2 * s:lo + 2 * s + nk]
     if scheme == 0:
-        a2 = v[base - s:base - s + nk]
-        a3 = v[base:base + nk]
-        a4 = v[base + s:base + s + nk]
         for k in range(nk):
-            pm[k] = (a3[k] - a2[k]) * inv_h
-            pp[k] = (a4[k] - a3[k]) * inv_h
+            pm[k] = (v1[k] - v0[k]) * f
+            pp[k] = (v2[k] - v1[k]) * f
         return
+    v3 = v[lo + 3 * s:lo + 3 * s + nk]
+    v4 = v[lo + 4 * s:lo + 4 * s + nk]
     if scheme <= 2:
-        a1 = v[base - 2 * s:base - 2 * s + nk]
-        a2 = v[base - s:base - s + nk]
-        a3 = v[base:base + nk]
-        a4 = v[base + s:base + s + nk]
-        a5 = v[base + 2 * s:base + 2 * s + nk]
-        half = K[_HALF]
-        if scheme == 1:
-            for k in range(nk):
-                a = (a2[k] - a1[k]) * inv_h
-                b = (a3[k] - a2[k]) * inv_h
-                c = (a4[k] - a3[k]) * inv_h
-                d = (a5[k] - a4[k]) * inv_h
+        for k in range(nk):
+            a = v1[k] - v0[k]
+            b = v2[k] - v1[k]
+            c = v3[k] - v2[k]
+            d = v4[k] - v3[k]
+            if scheme == 1:
                 l1 = b - a
                 l2 = c - b
                 r2 = d - c
-                pm[k] = b + half * (l1 if abs(l1) <= abs(l2) else l2)
-                pp[k] = c - half * (l2 if abs(l2) <= abs(r2) else r2)
-        else:
-            for k in range(nk):
-                a = (a2[k] - a1[k]) * inv_h
-                b = (a3[k] - a2[k]) * inv_h
-                c = (a4[k] - a3[k]) * inv_h
-                d = (a5[k] - a4[k]) * inv_h
-                pm[k] = _weno3(a, b, c, K)
-                pp[k] = _weno3(d, c, b, K)
+                left = b + half * (l1 if abs(l1) <= abs(l2) else l2)
+                right = c - half * (l2 if abs(l2) <= abs(r2) else r2)
+            else:
+                left, right = weno3_pair(a, b, c, d, ie, one, c3)
+            pm[k] = left * f
+            pp[k] = right * f
         return
-    a0 = v[base - 3 * s:base - 3 * s + nk]
-    a1 = v[base - 2 * s:base - 2 * s + nk]
-    a2 = v[base - s:base - s + nk]
-    a3 = v[base:base + nk]
-    a4 = v[base + s:base + s + nk]
-    a5 = v[base + 2 * s:base + 2 * s + nk]
-    a6 = v[base + 3 * s:base + 3 * s + nk]
+    v5 = v[lo + 5 * s:lo + 5 * s + nk]
+    v6 = v[lo + 6 * s:lo + 6 * s + nk]
     for k in range(nk):
-        dm3 = (a1[k] - a0[k]) * inv_h
-        dm2 = (a2[k] - a1[k]) * inv_h
-        dm1 = (a3[k] - a2[k]) * inv_h
-        d0 = (a4[k] - a3[k]) * inv_h
-        dp1 = (a5[k] - a4[k]) * inv_h
-        dp2 = (a6[k] - a5[k]) * inv_h
-        pm[k] = _weno5(dm3, dm2, dm1, d0, dp1, K)
-        pp[k] = _weno5(dp2, dp1, d0, dm1, dm2, K)
+        left, right = weno5_pair(v1[k] - v0[k], v2[k] - v1[k], v3[k] - v2[k], v4[k] - v3[k],
+                                 v5[k] - v4[k], v6[k] - v5[k], ie, one, c3, c4, c5, c6, c7, c11, c13)
+        pm[k] = left * f
+        pp[k] = right * f
 
 
 @nb.njit(**_JIT)
@@ -285,147 +238,8 @@ def _materialise(cb, cdata, coff, cstr, idx, rows, n_last, g):
                 dst[n_last:] = 0  # the ghost gap before the next row
 
 
-@nb.njit(**_JIT)
-def _inputs(ids, par, sgn, pbar, half, cb, H, sw, sr, ulo, uhi, alpha, ahi, alo, local, nk):
-    """Add one player's optimal term to ``H`` and its share of the dissipation bound.
-
-    ``par`` rows are (centre, radius, magnitude) per input; ``sgn`` is +1 for a
-    maximising player and -1 for a minimising one.
-    """
-    nd = ids.shape[0]
-    for j in range(ids.shape[1]):
-        for k in range(nk):
-            sw[k] = 0
-        for i in range(nd):
-            gid = ids[i, j]
-            if gid >= 0:
-                for k in range(nk):
-                    sw[k] += cb[gid, k] * pbar[i, k]
-        m, r, a = par[0, j], par[1, j], par[2, j]
-        signed_r = sgn * r
-        for k in range(nk):
-            H[k] += m * sw[k] + signed_r * abs(sw[k])
-        if not local:
-            for i in range(nd):
-                gid = ids[i, j]
-                if gid >= 0:
-                    for k in range(nk):
-                        alpha[i, k] += abs(cb[gid, k]) * a
-            continue
-        # Local bound: the switching function's range over the node's costate box
-        # decides whether this input is pinned to one extreme or may take either.
-        for k in range(nk):
-            sr[k] = 0
-        for i in range(nd):
-            gid = ids[i, j]
-            if gid >= 0:
-                for k in range(nk):
-                    sr[k] += abs(cb[gid, k]) * abs(half[i, k])
-        lo, hi = m - r, m + r
-        up = hi if sgn > 0 else lo  # played when the switching function is > 0
-        dn = lo if sgn > 0 else hi
-        for k in range(nk):
-            ulo[k] = up if sw[k] - sr[k] > 0 else (dn if sw[k] + sr[k] < 0 else lo)
-        for k in range(nk):
-            uhi[k] = up if sw[k] - sr[k] > 0 else (dn if sw[k] + sr[k] < 0 else hi)
-        for i in range(nd):
-            gid = ids[i, j]
-            if gid >= 0:
-                for k in range(nk):
-                    ahi[i, k] += max(cb[gid, k] * ulo[k], cb[gid, k] * uhi[k])
-                for k in range(nk):
-                    alo[i, k] += min(cb[gid, k] * ulo[k], cb[gid, k] * uhi[k])
-
-
 @nb.njit(parallel=True, **_JIT)
-def affine_stage(vin, vbase, out, a_base, b_new, dt, shape, pstr, g, inv_h, scheme, K,
-                 cdata, coff, cstr, f0_id, gu_id, gd_id, u_par, d_par, sgn, local,
-                 clamp, l_id, g_id, rows_per, n_segments, nchunks):
-    """One TVD-RK stage for a control-affine system, fused end to end.
-
-    ``out = a_base * vbase + b_new * (vin + dt * Hhat(vin))`` where ``Hhat = H(x,
-    (p- + p+)/2) + sum_i alpha_i (p+_i - p-_i)/2`` is the Lax-Friedrichs numerical
-    Hamiltonian of ``dV/dtau = H`` (time-to-go). ``clamp`` 1 applies ``min(., l)``
-    (BRT), 2 applies ``max(min(., l), g)`` (BRAT), 0 nothing (BRS). Segments also
-    write the last axis' ghost gaps between their rows; ``fill_ghosts`` rewrites them.
-    """
-    nd = shape.shape[0]
-    n_last = shape[nd - 1]
-    L = (rows_per - 1) * (n_last + 2 * g) + n_last
-    ncoef = coff.shape[0]
-    per = (n_segments + nchunks - 1) // nchunks
-    half_k = K[_HALF]
-    for ch in nb.prange(nchunks):
-        pbar = np.empty((nd, L), vin.dtype)
-        half = np.empty((nd, L), vin.dtype)
-        alpha = np.empty((nd, L), vin.dtype)
-        ahi = np.empty((nd, L), vin.dtype)
-        alo = np.empty((nd, L), vin.dtype)
-        cb = np.zeros((max(ncoef, 1), L + 2 * g), vin.dtype)
-        H = np.empty(L, vin.dtype)
-        sw = np.empty(L, vin.dtype)
-        sr = np.empty(L, vin.dtype)
-        ulo = np.empty(L, vin.dtype)
-        uhi = np.empty(L, vin.dtype)
-        idx = np.zeros(max(nd - 1, 1), np.int64)
-        for q in range(ch * per, min(n_segments, ch * per + per)):
-            base, rows, nk = _segment_start(q, shape, pstr, g, rows_per, idx)
-            _materialise(cb, cdata, coff, cstr, idx, rows, n_last, g)
-            for d in range(nd):
-                row_derivatives(vin, base, pstr[d], nk, inv_h[d], scheme, K, pbar[d], half[d])
-                for k in range(nk):
-                    left = pbar[d, k]
-                    right = half[d, k]
-                    pbar[d, k] = half_k * (left + right)
-                    half[d, k] = half_k * (right - left)
-            # Loops below keep to one or two stores each: with more, LLVM's runtime
-            # alias checks give up and the loop runs scalar (5x slower).
-            for k in range(nk):
-                H[k] = 0
-            for i in range(nd):
-                fid = f0_id[i]
-                if fid >= 0:
-                    for k in range(nk):
-                        H[k] += cb[fid, k] * pbar[i, k]
-                    for k in range(nk):
-                        alpha[i, k] = abs(cb[fid, k])
-                    if local:
-                        for k in range(nk):
-                            ahi[i, k] = cb[fid, k]
-                        for k in range(nk):
-                            alo[i, k] = cb[fid, k]
-                else:
-                    for k in range(nk):
-                        alpha[i, k] = 0
-                    if local:
-                        for k in range(nk):
-                            ahi[i, k] = 0
-                        for k in range(nk):
-                            alo[i, k] = 0
-            _inputs(gu_id, u_par, sgn[0], pbar, half, cb, H, sw, sr, ulo, uhi,
-                    alpha, ahi, alo, local, nk)
-            _inputs(gd_id, d_par, sgn[1], pbar, half, cb, H, sw, sr, ulo, uhi,
-                    alpha, ahi, alo, local, nk)
-            for i in range(nd):
-                if local:
-                    for k in range(nk):
-                        alpha[i, k] = max(abs(ahi[i, k]), abs(alo[i, k]))
-                for k in range(nk):
-                    H[k] += alpha[i, k] * half[i, k]
-            vb = vbase[base:base + nk]
-            vi = vin[base:base + nk]
-            o = out[base:base + nk]
-            if clamp == 0:
-                for k in range(nk):
-                    o[k] = a_base * vb[k] + b_new * (vi[k] + dt * H[k])
-            else:
-                for k in range(nk):
-                    val = min(a_base * vb[k] + b_new * (vi[k] + dt * H[k]), cb[l_id, k])
-                    o[k] = max(val, cb[g_id, k]) if clamp == 2 else val
-
-
-@nb.njit(parallel=True, **_JIT)
-def derivatives(vin, pm, pp, shape, pstr, g, inv_h, scheme, K, axis, rows_per, n_segments,
+def derivatives(vin, pm, pp, shape, pstr, g, f, ie, scheme, K, axis, rows_per, n_segments,
                 nchunks):
     """One-sided derivatives along ``axis`` into unpadded C-order arrays (generic path)."""
     nd = shape.shape[0]
@@ -439,7 +253,7 @@ def derivatives(vin, pm, pp, shape, pstr, g, inv_h, scheme, K, axis, rows_per, n
         idx = np.zeros(max(nd - 1, 1), np.int64)
         for q in range(ch * per, min(n_segments, ch * per + per)):
             base, rows, nk = _segment_start(q, shape, pstr, g, rows_per, idx)
-            row_derivatives(vin, base, pstr[axis], nk, inv_h[axis], scheme, K, bm, bp)
+            row_derivatives(vin, base, pstr[axis], nk, f[axis], ie[axis], scheme, K, bm, bp)
             first = 0
             for d in range(nd - 1):
                 first = first * shape[d] + idx[d]

@@ -211,7 +211,9 @@ class _Marcher:
         for d in range(grid.ndim - 2, -1, -1):
             pstr[d] = pstr[d + 1] * self.pshape[d + 1]
         self.pstr = pstr
-        self.inv_h = np.asarray([1.0 / h for h in grid.spacings], self.dtype)
+        h = np.asarray(grid.spacings)
+        self.deriv_scale = (kernels.DERIVATIVE_SCALE[settings.scheme] / h).astype(self.dtype)
+        self.inv_eps = kernels.inverse_eps(settings.scheme, h).astype(self.dtype)
         self.K = kernels.constants(self.dtype)
         self.scheme = kernels.SCHEME_CODE[settings.scheme]
         self.clamp = {"brs": 0, "brt": 1, "brat": 2}[problem]
@@ -255,11 +257,7 @@ class _Marcher:
             [[g * pstr[0] + (m - g) * pstr[d] for m in range(2 * g + 1)] for d in range(self.grid.ndim)],
             dtype=np.uint64,
         )
-        scheme = self.settings.scheme
-        h = np.asarray(self.grid.spacings)
-        self.scale = (0.5 * kernels.DERIVATIVE_SCALE[scheme] / h).astype(self.dtype)
-        eps = kernels.EPS_SCALE[scheme] * kernels.WENO_EPS * h**2
-        self.inv_eps = np.where(eps > 0, 1.0 / np.where(eps > 0, eps, 1.0), 0.0).astype(self.dtype)
+        self.scale = (0.5 * self.deriv_scale).astype(self.dtype)  # also halves p- + p+
         self.params = np.concatenate([t.u_par.T.ravel(), t.d_par.T.ravel(), [0.0]]).astype(self.dtype)
 
     def _interior_view(self, padded: np.ndarray) -> np.ndarray:
@@ -332,7 +330,8 @@ class _GenericStage:
         pbar, diss = [], 0.0
         for d in range(grid.ndim):
             kernels.derivatives(vin.reshape(-1), self.pm, self.pp, m.shape, m.pstr, m.g,
-                                m.inv_h, m.scheme, m.K, d, m.rows_per, m.n_segments, m.nchunks)
+                                m.deriv_scale, m.inv_eps, m.scheme, m.K, d, m.rows_per,
+                                m.n_segments, m.nchunks)
             pm, pp = self.pm.reshape(grid.shape), self.pp.reshape(grid.shape)
             pbar.append(0.5 * (pm + pp))
             diss = diss + self.alphas[d] * (0.5 * (pp - pm))

@@ -50,39 +50,46 @@ def _node_gradient(vals, idx, shape, strides, h, periodic, axis):
     return (vals[base + s] - vals[base - s]) / (2.0 * h[axis])
 
 
+@nb.njit(cache=True, error_model="numpy")
+def _cell(x, lo, h, shape, periodic, clamp, i0, w):
+    """Fill the cell's lower corner ``i0`` and weights ``w``; False if ``x`` is outside."""
+    for d in range(shape.shape[0]):
+        i, t = _locate(x[d], lo[d], h[d], shape[d], periodic[d], clamp)
+        if i < 0:
+            return False
+        i0[d] = i
+        w[d] = t
+    return True
+
+
+@nb.njit(cache=True, error_model="numpy")
+def _corner(corner, i0, w, shape, idx):
+    """Multi-index (into ``idx``) and weight of one of the cell's ``2**nd`` corners."""
+    weight = 1.0
+    for d in range(shape.shape[0]):
+        up = (corner >> d) & 1
+        j = i0[d] + up
+        idx[d] = 0 if j >= shape[d] else j  # periodic wrap (other axes never pass n - 1)
+        weight *= w[d] if up else 1.0 - w[d]
+    return weight
+
+
 @nb.njit(**_OPTS)
 def interp_value(vals, shape, lo, h, periodic, xs, clamp, out):
     """``out[k] = V(xs[k])`` by multilinear interpolation of the flat C-order ``vals``."""
     nd = shape.shape[0]
-    strides = np.ones(nd, np.int64)
-    for d in range(nd - 2, -1, -1):
-        strides[d] = strides[d + 1] * shape[d + 1]
+    strides = _strides(shape)
     for k in nb.prange(xs.shape[0]):
         i0 = np.empty(nd, np.int64)
+        idx = np.empty(nd, np.int64)
         w = np.empty(nd)
-        inside = True
-        for d in range(nd):
-            i, t = _locate(xs[k, d], lo[d], h[d], shape[d], periodic[d], clamp)
-            if i < 0:
-                inside = False
-                break
-            i0[d] = i
-            w[d] = t
-        if not inside:
+        if not _cell(xs[k], lo, h, shape, periodic, clamp, i0, w):
             out[k] = np.nan
             continue
         acc = 0.0
         for corner in range(1 << nd):
-            weight = 1.0
-            off = 0
-            for d in range(nd):
-                up = (corner >> d) & 1
-                j = i0[d] + up
-                if j >= shape[d]:
-                    j = 0  # periodic wrap (non-periodic cells never reach past n - 1)
-                off += j * strides[d]
-                weight *= w[d] if up else 1.0 - w[d]
-            acc += weight * vals[off]
+            weight = _corner(corner, i0, w, shape, idx)
+            acc += weight * vals[np.sum(idx * strides)]
         out[k] = acc
 
 
@@ -90,36 +97,29 @@ def interp_value(vals, shape, lo, h, periodic, xs, clamp, out):
 def interp_gradient(vals, shape, lo, h, periodic, xs, clamp, out):
     """``out[k, :] = grad V(xs[k])`` (multilinear blend of nodal central differences)."""
     nd = shape.shape[0]
-    strides = np.ones(nd, np.int64)
-    for d in range(nd - 2, -1, -1):
-        strides[d] = strides[d + 1] * shape[d + 1]
+    strides = _strides(shape)
     for k in nb.prange(xs.shape[0]):
         i0 = np.empty(nd, np.int64)
         idx = np.empty(nd, np.int64)
         w = np.empty(nd)
-        inside = True
-        for d in range(nd):
-            i, t = _locate(xs[k, d], lo[d], h[d], shape[d], periodic[d], clamp)
-            if i < 0:
-                inside = False
-                break
-            i0[d] = i
-            w[d] = t
+        inside = _cell(xs[k], lo, h, shape, periodic, clamp, i0, w)
         for a in range(nd):
             out[k, a] = 0.0 if inside else np.nan
         if not inside:
             continue
         for corner in range(1 << nd):
-            weight = 1.0
-            for d in range(nd):
-                up = (corner >> d) & 1
-                j = i0[d] + up
-                if j >= shape[d]:
-                    j = 0
-                idx[d] = j
-                weight *= w[d] if up else 1.0 - w[d]
+            weight = _corner(corner, i0, w, shape, idx)
             for a in range(nd):
                 out[k, a] += weight * _node_gradient(vals, idx, shape, strides, h, periodic, a)
+
+
+@nb.njit(cache=True)
+def _strides(shape):
+    nd = shape.shape[0]
+    strides = np.ones(nd, np.int64)
+    for d in range(nd - 2, -1, -1):
+        strides[d] = strides[d + 1] * shape[d + 1]
+    return strides
 
 
 def _grid_args(grid):
