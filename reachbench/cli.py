@@ -99,7 +99,7 @@ def _add_run(sub) -> None:
     r = p.add_argument_group("rollout verification (the comparison after the solvers)")
     r.add_argument("--rollout-samples", type=int, default=None, metavar="N",
                    help="initial states marked safe to roll out per solver; 0 switches rollouts off. "
-                        "Default: the scenario size N(eps, beta) (75,683; 409 with --profile ci)")
+                        "Default: the scenario size N(eps, beta): 29,632 (paper: 75,683, ci: 409)")
     r.add_argument("--rollout-dt", type=float, default=None, metavar="DT",
                    help="forward-Euler step in seconds; T/DT must be an integer. Default: 0.0025")
     r.add_argument("--rollout-sampling", choices=("safe", "uniform"), default=None,
@@ -111,7 +111,7 @@ def _add_run(sub) -> None:
     r.add_argument("--rollout-epsilon", type=float, default=None, metavar="EPS",
                    help="delta-level recovery: guaranteed violation rate. Default: 1e-3 (ci: 0.05)")
     r.add_argument("--rollout-beta", type=float, default=None, metavar="BETA",
-                   help="delta-level recovery: confidence 1 - BETA. Default: 1e-16 (ci: 1e-4)")
+                   help="delta-level recovery: confidence 1 - BETA. Default: 1e-6 (paper: 1e-16, ci: 1e-4)")
     r.add_argument("--rollout-rounds", type=int, default=None, metavar="R",
                    help="delta-level recovery: most rounds; 0 switches it off. Default: 5 (ci: 2)")
     r.add_argument("--rollout-seed", type=int, default=None,

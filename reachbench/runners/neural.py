@@ -1,13 +1,223 @@
-"""The ``neural`` solver in a run (DeepReach); implemented with the neural package."""
+"""The ``neural`` solver in a run (DeepReach): train (or reuse, resume, load), then
+sample V on the run's grid and record it like the grid solver's.
+
+Training state never lives only in the run folder (that folder is assembled in a
+staging directory and renamed at the end): checkpoints and the log stay in
+``RESULTS/cache/neural/<key>``, where ``key`` hashes everything that determines
+the trained weights. A finished model there is reused by an identical run; an
+unfinished one is continued with ``--resume`` or else restarted. ``torch`` and the
+``neural`` package are imported inside the functions, so ``reachbench --help``
+stays light.
+"""
 
 from __future__ import annotations
 
+import contextlib
+import fcntl
+import logging
+import shutil
+import time
+from pathlib import Path
+from typing import Any
+
 from ..errors import UsageError
+from ..store import digest, source_hash, system_source_hash
+
+log = logging.getLogger(__name__)
+
+DEEPREACH_OPTIONS = ("angle_alpha", "value_scale", "value_offset", "tmin", "tmax", "form")
+
+
+def _problem(request) -> str:
+    problem = request.options.get("problem") or request.system.default_problem
+    if problem == "brat" and not request.system.has_obstacle:
+        raise UsageError(f"--problem brat: {request.system.name} has no obstacle; use brt or brs")
+    return problem
+
+
+def training_config(options):
+    """The profile named in ``options`` with its ``--neural-set`` overrides applied."""
+    from neural import resolve_profile
+
+    return resolve_profile(options.get("profile") or "quick", options.get("neural_overrides") or {})
+
+
+def deepreach_normalisation(options):
+    """DeepReach's constants from ``options`` (``deepreach_*``), defaulting to its Air3D."""
+    from neural import DeepReachNormalisation
+
+    given = {k: options.get(f"deepreach_{k}") for k in DEEPREACH_OPTIONS}
+    return DeepReachNormalisation(**{k: v for k, v in given.items() if v is not None})
 
 
 def validate_options(request) -> None:
-    raise UsageError("the neural solver is not available yet in this build; use --solvers grid")
+    """Reject bad neural options with a one-line :class:`UsageError`, before any folder exists."""
+    from neural.device import resolve_device
+
+    opts = request.options
+    _problem(request)
+    training_config(opts)
+    resolve_device(opts.get("device") or "cpu")
+    threads = opts.get("threads")
+    if threads is not None and int(threads) < 1:
+        raise UsageError(f"--threads {threads}: must be a positive integer")
+    fmt = opts.get("checkpoint_format") or "native"
+    if fmt not in ("native", "deepreach"):
+        raise UsageError(f"--checkpoint-format {fmt!r}: choose native or deepreach")
+    checkpoint = opts.get("checkpoint")
+    if checkpoint is None:
+        return
+    if opts.get("resume"):
+        raise UsageError("--resume continues a training run; it cannot be combined with "
+                         "--checkpoint (which evaluates a trained model)")
+    if opts.get("neural_overrides"):
+        raise UsageError("--neural-set changes training settings; it has no effect with "
+                         "--checkpoint (drop one of them)")
+    _load_checkpoint(request)  # small files: a full load is the honest check
 
 
-def run(ctx) -> None:  # pragma: no cover - replaced by the neural implementation
-    raise UsageError("the neural solver is not available yet in this build; use --solvers grid")
+def _load_checkpoint(request):
+    from neural import load_deepreach, load_native
+
+    opts = request.options
+    path = Path(opts["checkpoint"])
+    if opts.get("checkpoint_format") == "deepreach":
+        return load_deepreach(path, request.system, _problem(request), deepreach_normalisation(opts))
+    return load_native(path, request.system, opts.get("problem"))
+
+
+def cache_spec(request, config) -> dict[str, Any]:
+    """Everything that determines the trained weights (the cache key is its digest)."""
+    import neural
+
+    opts = request.options
+    package = Path(neural.__file__).parent
+    device = str(opts.get("device") or "cpu").split(":")[0]
+    return {
+        "solver": "neural",
+        "neural_source": source_hash(sorted(package.glob("*.py"))),
+        "system": request.system.name,
+        "system_source": system_source_hash(request.system),
+        "parameters": request.system.parameters(),
+        "problem": _problem(request),
+        "profile": opts.get("profile") or "quick",
+        "overrides": dict(opts.get("neural_overrides") or {}),
+        "training": config.to_dict(),
+        "seed": int(opts.get("seed") or 0),
+        "device": device,
+    }
+
+
+@contextlib.contextmanager
+def _exclusive(workdir: Path):
+    """Hold ``workdir/.lock`` so that two identical runs do not train into one folder."""
+    workdir.mkdir(parents=True, exist_ok=True)
+    with open(workdir / ".lock", "w") as fh:
+        try:
+            fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise UsageError(f"another run is training this model in {workdir}; wait for it "
+                             "to finish (then this run reuses it)") from None
+        try:
+            yield
+        finally:
+            fcntl.flock(fh, fcntl.LOCK_UN)
+
+
+def _finished(workdir: Path, key: str) -> bool:
+    from neural.checkpoint import CONFIG, MODEL, read_config
+
+    if not ((workdir / MODEL).is_file() and (workdir / CONFIG).is_file()):
+        return False
+    try:
+        return read_config(workdir / CONFIG).get("cache_key") == key
+    except (OSError, ValueError):
+        return False
+
+
+def _train_or_reuse(ctx, config):
+    """The trained model and what to report about it: reused, resumed or fresh."""
+    from neural import load_native, train
+    from neural.checkpoint import CHECKPOINT, CONFIG, MODEL, read_config
+
+    req, opts = ctx.request, ctx.request.options
+    spec = cache_spec(req, config)
+    key = digest(spec)
+    workdir = ctx.store.root / "neural" / key
+    with _exclusive(workdir):
+        if req.use_cache and _finished(workdir, key):
+            model = load_native(workdir / MODEL, req.system)
+            info = read_config(workdir / CONFIG)
+            ctx.note(f"neural: reused the trained model {key[:12]} ({workdir})")
+            return model, info, workdir, key, True
+        resume = bool(opts.get("resume"))
+        if (workdir / CHECKPOINT).exists() and not resume:
+            ctx.note(f"neural: an unfinished training run in {workdir} is restarted from scratch "
+                     "(pass --resume to continue it)")
+        for name in (MODEL, CONFIG):  # a stale model must never pass for this run's
+            (workdir / name).unlink(missing_ok=True)
+        result = train(req.system, config, workdir, problem=spec["problem"], seed=spec["seed"],
+                       device=opts.get("device") or "cpu", threads=opts.get("threads"),
+                       resume=resume, progress=req.progress,
+                       metadata={"cache_key": key, "profile": spec["profile"]})
+        if result.resumed_from is not None:
+            ctx.note(f"neural: resumed training at step {result.resumed_from} of {result.steps}")
+        elif resume:
+            ctx.note("neural: nothing to resume (no checkpoint); trained from scratch")
+        info = read_config(workdir / CONFIG)
+    return result.model, info, workdir, key, False
+
+
+def run(ctx) -> None:
+    """Train or load the model, write ``neural/`` in the run folder and record metrics."""
+    from neural import NeuralValue
+    from neural.checkpoint import CONFIG, LOG, MODEL, save_model
+    from neural.device import torch_threads
+    from neural.trainer import model_config
+
+    from ..figures import plot_value_slice
+
+    req, opts = ctx.request, ctx.request.options
+    folder = ctx.solver_dir("neural")
+    if opts.get("checkpoint"):
+        model = _load_checkpoint(req)
+        fmt = opts.get("checkpoint_format") or "native"
+        info: dict[str, Any] = {"checkpoint": opts["checkpoint"], "checkpoint_format": fmt}
+        save_model(folder, model, model_config(model, **info))
+        ctx.note(f"neural: evaluating {fmt} checkpoint {opts['checkpoint']} "
+                 f"({model.spec.depth}x{model.spec.width} {model.spec.form})")
+        hit = None
+    else:
+        config = training_config(opts)
+        heavy = config.total_steps * config.points * config.width >= 1e11
+        if heavy and str(opts.get("device") or "cpu") == "cpu":
+            log.warning("this training (%d steps of %d points, %dx%d) is meant for a GPU; "
+                        "on a CPU it runs for days (use --device cuda or --profile quick)",
+                        config.total_steps, config.points, config.depth, config.width)
+        model, info, workdir, key, hit = _train_or_reuse(ctx, config)
+        for name in (MODEL, CONFIG, LOG):
+            shutil.copyfile(workdir / name, folder / name)
+        ctx.add_metric("neural", "training_time", info["training_time_s"], "s")
+        ctx.add_metric("neural", "final_loss", info["final_loss"], "")
+        ctx.add_metric("neural", "training_steps", info["steps_done"], "count")
+        ctx.add_metric("neural", "cache_hit", float(hit), "bool")
+    nv = NeuralValue(model, threads=opts.get("threads"))
+    started = time.perf_counter()
+    with torch_threads(opts.get("threads")):
+        vf = nv.on_grid(req.grid, req.times, {"solver": "neural", **_summary(model, info)})
+    eval_time = time.perf_counter() - started
+    vf.save(folder / "value.npz")
+    plot_value_slice(vf, ctx.system, folder / "slice.png", title="neural")
+    ctx.add_metric("neural", "grid_eval_time", eval_time, "s")
+    ctx.add_metric("neural", "parameters", sum(p.numel() for p in model.parameters()), "count")
+    ctx.add_metric("neural", "brt_volume_fraction", float((vf.final <= 0).mean()), "fraction")
+    ctx.values["neural"] = vf
+    ctx.models["neural"] = nv
+    ctx.manifest["neural_solver"] = {**_summary(model, info), "cache_hit": hit}
+
+
+def _summary(model, info: dict[str, Any]) -> dict[str, Any]:
+    keep = ("cache_key", "profile", "steps_done", "final_loss", "training_time_s", "device",
+            "checkpoint", "checkpoint_format", "seed")
+    return {"spec": model.spec.to_dict(), "problem": model.problem,
+            **{k: info[k] for k in keep if k in info}}

@@ -1,0 +1,124 @@
+"""Value forms: how the network's output becomes ``V(x, tau)``.
+
+* ``exact`` (default): ``V = b(x) + tau * scale * NN(x, tau)``. The boundary
+  condition ``V(x, 0) = b(x)`` holds by construction, so training needs the PDE
+  loss only (Singh, Feng & Bansal 2024).
+* ``vanilla`` (the DeepReach paper): ``V = scale * NN(x, tau) + offset``; the
+  boundary condition is learned through a loss at ``tau = 0``.
+
+``b`` is the boundary function of the problem: ``l`` for BRT and BRS, ``max(l, g)``
+for the reach-avoid tube. ``tau`` is in the system's time unit (seconds), as in
+DeepReach, so ``scale`` has DeepReach's meaning (25 for Air3D).
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+from typing import Any
+
+import torch
+from torch import nn
+
+from .model import MLP
+from .scaling import InputEncoding
+
+PROBLEMS = ("brt", "brs", "brat")
+
+
+@dataclass(frozen=True)
+class ModelSpec:
+    """Everything that determines the function a set of weights computes."""
+
+    width: int
+    depth: int
+    activation: str = "sine"
+    omega0: float = 30.0
+    form: str = "exact"
+    value_scale: float = 25.0
+    value_offset: float = 0.25
+    periodic_encoding: str = "sincos"
+    angle_alpha: float = 1.2
+    time_scale: float = 1.0
+
+    @classmethod
+    def from_config(cls, config, time_scale: float) -> "ModelSpec":
+        names = ("width", "depth", "activation", "omega0", "form", "value_scale",
+                 "value_offset", "periodic_encoding", "angle_alpha")
+        return cls(**{n: getattr(config, n) for n in names}, time_scale=float(time_scale))
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+def boundary_function(system, problem: str, x: tuple, xp: Any) -> Any:
+    """``b(x)``: the value at ``tau = 0`` (``l``, or ``max(l, g)`` for a BRAT)."""
+    l = system.target(x, xp)
+    if problem == "brat":
+        return xp.maximum(l, system.obstacle(x, xp))
+    return l
+
+
+class ValueModel(nn.Module):
+    """``V(x, tau)`` of one system and problem, in physical units.
+
+    Parameters
+    ----------
+    system : AbstractSystem
+        The shared problem definition (target, obstacle, domain).
+    problem : str
+        ``brt``, ``brs`` or ``brat``.
+    spec : ModelSpec
+        Network, form and input encoding.
+
+    Notes
+    -----
+    The state dict holds the network's weights only (``net.linears.{i}.weight`` and
+    ``.bias``); the spec and the system are stored beside it in ``config.json``.
+    """
+
+    def __init__(self, system, problem: str, spec: ModelSpec) -> None:
+        super().__init__()
+        if problem not in PROBLEMS:
+            raise ValueError(f"problem={problem!r}; choose from {PROBLEMS}")
+        self.system = system
+        self.problem = problem
+        self.spec = spec
+        self.encoding = InputEncoding.for_system(system, spec.time_scale, spec.periodic_encoding,
+                                                 spec.angle_alpha)
+        self.net = MLP(self.encoding.n_features, spec.width, spec.depth, spec.activation,
+                       spec.omega0)
+
+    @property
+    def state_dim(self) -> int:
+        return self.system.state_dim
+
+    def boundary(self, x: torch.Tensor) -> torch.Tensor:
+        """``b(x)`` for states (N, n)."""
+        b = boundary_function(self.system, self.problem, tuple(x.unbind(-1)), torch)
+        return torch.as_tensor(b, dtype=x.dtype, device=x.device).expand(x.shape[:-1])
+
+    def head(self, x: torch.Tensor, tau: torch.Tensor, out: torch.Tensor) -> torch.Tensor:
+        """V from the network's output ``out`` (N,) at states (N, n) and times (N,)."""
+        spec = self.spec
+        if spec.form == "exact":
+            return self.boundary(x) + tau * spec.value_scale * out
+        return spec.value_scale * out + spec.value_offset
+
+    def forward(self, x: torch.Tensor, tau: torch.Tensor) -> torch.Tensor:
+        """V at states (N, n) and times-to-go (N,)."""
+        return self.head(x, tau, self.net(self.encoding(x, tau)))
+
+
+def value_and_derivatives(model: ValueModel, x: torch.Tensor, tau: torch.Tensor,
+                          create_graph: bool) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """``V``, ``dV/dtau`` (N,) and ``grad_x V`` (N, n) by one reverse pass.
+
+    ``x`` and ``tau`` must not require gradients themselves; fresh leaves are made
+    here. ``create_graph=True`` keeps the graph for training (the loss depends on the
+    derivatives); inference passes ``False``.
+    """
+    x = x.detach().requires_grad_(True)
+    tau = tau.detach().requires_grad_(True)
+    v = model(x, tau)
+    dx, dt = torch.autograd.grad(v.sum(), (x, tau), create_graph=create_graph)
+    return v, dt, dx

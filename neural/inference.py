@@ -1,0 +1,146 @@
+"""Batched numpy queries of a trained model: V, its gradients, the safety controller.
+
+:class:`NeuralValue` has the same ``value(x, tau)`` / ``gradient(x, tau)`` duck
+type as :class:`reachbench.value.ValueFunction`, so controllers and rollouts use
+either without knowing which solver produced it.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+import torch
+
+from reachbench.value import ValueFunction
+
+from . import fused
+from .forms import ValueModel, value_and_derivatives
+from .device import torch_threads
+
+OUTSIDE = ("nan", "clamp", "extrapolate")
+
+
+class NeuralValue:
+    """V(x, tau) of a :class:`ValueModel`, queried with numpy arrays in batches.
+
+    Parameters
+    ----------
+    model : ValueModel
+        The trained model (kept on its device; put in eval mode).
+    batch_size : int
+        Points per forward pass (bounds the memory of gradient queries).
+    threads : int, optional
+        Intra-op CPU threads for each query (``None``: torch's setting). Small
+        queries, as a rollout makes every time step, run best on one thread.
+
+    Notes
+    -----
+    States are arrays of shape ``(..., n)``; ``tau`` is a number or an array
+    broadcastable to the leading shape. Periodic axes are always wrapped.
+    ``outside`` says what happens to states beyond the domain box on the other
+    axes: ``"nan"`` (like the grid's interpolant), ``"clamp"`` to the box, or
+    ``"extrapolate"`` (evaluate the network anyway).
+    """
+
+    def __init__(self, model: ValueModel, batch_size: int = 65536,
+                 threads: int | None = None) -> None:
+        self.model = model.eval()
+        self.threads = threads
+        self.system = model.system
+        self.batch_size = int(batch_size)
+        self._fused = fused.supports(model)
+        param = next(model.parameters())
+        self.device, self.dtype = param.device, param.dtype
+        dom = self.system.domain
+        self._lo, self._hi = np.asarray(dom.lo), np.asarray(dom.hi)
+        self._bounded = np.array([i not in self.system.periodic_axes
+                                  for i in range(self.system.state_dim)])
+
+    # -- preparation ----------------------------------------------------------------
+    def _prepare(self, x, tau, outside: str):
+        if outside not in OUTSIDE:
+            raise ValueError(f"outside={outside!r}; choose from {OUTSIDE}")
+        x = np.asarray(x, dtype=float)
+        n = self.system.state_dim
+        if x.shape[-1:] != (n,):
+            raise ValueError(f"states must have shape (..., {n}), got {x.shape}")
+        lead = x.shape[:-1]
+        flat = x.reshape(-1, n)
+        taus = np.array(np.broadcast_to(np.asarray(tau, dtype=float), lead)).reshape(-1)
+        lo, hi = self._lo[self._bounded], self._hi[self._bounded]
+        bad = np.zeros(flat.shape[0], dtype=bool)
+        if outside != "extrapolate" and self._bounded.any():
+            sub = flat[:, self._bounded]
+            bad = np.any((sub < lo) | (sub > hi), axis=1)
+            if outside == "clamp" and bad.any():
+                flat = flat.copy()
+                flat[:, self._bounded] = np.clip(sub, lo, hi)
+                bad[:] = False
+        return flat, taus, lead, bad
+
+    def _chunks(self, flat, taus):
+        for s in range(0, flat.shape[0], self.batch_size):
+            xb = torch.tensor(flat[s:s + self.batch_size], dtype=self.dtype, device=self.device)
+            tb = torch.tensor(taus[s:s + self.batch_size], dtype=self.dtype, device=self.device)
+            yield s, xb, tb
+
+    # -- queries ----------------------------------------------------------------------
+    def value(self, x, tau, outside: str = "nan") -> np.ndarray:
+        """V at states ``x`` (..., n) and time-to-go ``tau``; shape ``x.shape[:-1]``."""
+        flat, taus, lead, bad = self._prepare(x, tau, outside)
+        out = np.empty(flat.shape[0])
+        with torch.no_grad(), torch_threads(self.threads):
+            for s, xb, tb in self._chunks(flat, taus):
+                out[s:s + xb.shape[0]] = self.model(xb, tb).double().cpu().numpy()
+        out[bad] = np.nan
+        return out.reshape(lead)
+
+    def derivatives(self, x, tau, outside: str = "clamp") -> tuple[np.ndarray, ...]:
+        """``(V, dV/dtau, grad_x V)`` with shapes lead, lead and ``(*lead, n)``."""
+        flat, taus, lead, bad = self._prepare(x, tau, outside)
+        n = self.system.state_dim
+        v, dt, dx = np.empty(flat.shape[0]), np.empty(flat.shape[0]), np.empty((flat.shape[0], n))
+        with torch.enable_grad(), torch_threads(self.threads):
+            for s, xb, tb in self._chunks(flat, taus):
+                if self._fused:  # closed-form network derivatives: no autograd graph of the net
+                    vb, tb_, xb_ = fused.value_and_derivatives(self.model, xb, tb)
+                else:
+                    vb, tb_, xb_ = value_and_derivatives(self.model, xb, tb, create_graph=False)
+                e = s + xb.shape[0]
+                v[s:e], dt[s:e] = vb.detach().double().cpu().numpy(), tb_.double().cpu().numpy()
+                dx[s:e] = xb_.double().cpu().numpy()
+        v[bad], dt[bad], dx[bad] = np.nan, np.nan, np.nan
+        return v.reshape(lead), dt.reshape(lead), dx.reshape(*lead, n)
+
+    def gradient(self, x, tau, outside: str = "clamp") -> np.ndarray:
+        """``grad_x V`` at states ``x`` (..., n); shape ``(..., n)``."""
+        return self.derivatives(x, tau, outside)[2]
+
+    def _inputs(self, which: str, x, tau) -> np.ndarray:
+        x = np.asarray(x, dtype=float)
+        p = self.gradient(x, tau)
+        xs, ps = tuple(np.moveaxis(x, -1, 0)), tuple(np.moveaxis(p, -1, 0))
+        fn = self.system.optimal_control if which == "u" else self.system.optimal_disturbance
+        parts = fn(xs, ps, np)
+        lead = x.shape[:-1]
+        if not parts:
+            return np.zeros((*lead, 0))
+        return np.stack([np.broadcast_to(np.asarray(c, dtype=float), lead) for c in parts], -1)
+
+    def optimal_control(self, x, tau) -> np.ndarray:
+        """The safety controller ``u*(x, tau)`` from ``grad V``; shape ``(..., m)``."""
+        return self._inputs("u", x, tau)
+
+    def optimal_disturbance(self, x, tau) -> np.ndarray:
+        """The worst-case disturbance ``d*(x, tau)`` from ``grad V``; shape ``(..., k)``."""
+        return self._inputs("d", x, tau)
+
+    # -- on a grid ----------------------------------------------------------------------
+    def on_grid(self, grid, times, metadata: Mapping[str, Any] | None = None) -> ValueFunction:
+        """V sampled on ``grid``'s own nodes at each of ``times`` (the grid solver's layout)."""
+        states = grid.states().reshape(-1, grid.ndim)
+        values = np.stack([self.value(states, float(t), outside="clamp").reshape(grid.shape)
+                           for t in np.asarray(times, dtype=float)])
+        return ValueFunction(values, np.asarray(times, dtype=float), grid, dict(metadata or {}))

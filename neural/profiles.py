@@ -1,0 +1,41 @@
+"""The named training profiles: ``quick`` (CPU, minutes), ``paper`` (GPU) and ``ci``."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+
+from reachbench.errors import UsageError
+
+from .config import TrainingConfig
+
+PROFILES: dict[str, TrainingConfig] = {
+    # Tuned on Air3D with 2 CPU threads (reports/BENCHMARKS-neural.md): a small sine
+    # net, the exact form, a short schedule and samples focused on the zero level.
+    "quick": TrainingConfig(),
+    # The DeepReach paper (Sec. V-A): 3 hidden 512-wide layers in DeepReach's count
+    # (4 sine layers), 65k points a step, 10k pretraining + 100k curriculum steps,
+    # Adam at lr 1e-4 (the paper's text; the released code used 2e-5), the vanilla
+    # form with 10k of the 65k points at tau = 0 and the boundary and PDE terms
+    # weighted as the master code does (PDE weight 65000 / (10000 * 65000 / 1500)).
+    "paper": TrainingConfig(
+        width=512, depth=4, form="vanilla", periodic_encoding="scale", angle_alpha=1.2,
+        points=65000, tau0_fraction=10000 / 65000, pretrain_steps=10000, steps=100000,
+        curriculum_fraction=1.0, lr=1e-4, lr_schedule="constant", pde_weight=0.15,
+        checkpoint_every=1000, log_every=100),
+    # Seconds, for tests and smoke runs.
+    "ci": TrainingConfig(width=32, depth=2, points=512, steps=200, curriculum_fraction=0.8,
+                         lr=1e-3, checkpoint_every=50, log_every=10),
+}
+
+
+def resolve(profile: str, overrides: Mapping[str, str] | None = None) -> TrainingConfig:
+    """The configuration of ``profile`` with ``--neural-set`` overrides applied.
+
+    Raises
+    ------
+    UsageError
+        For an unknown profile, setting name or value.
+    """
+    if profile not in PROFILES:
+        raise UsageError(f"--profile {profile!r}: choose from {', '.join(PROFILES)}")
+    return PROFILES[profile].replace(dict(overrides or {}))

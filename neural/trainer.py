@@ -1,0 +1,295 @@
+"""The training loop: Adam, curriculum, checkpoints, resume, NaN guard, CSV log.
+
+A run lives in a working directory::
+
+    checkpoint.pt       training state every ``checkpoint_every`` steps (atomic)
+    training_log.csv    step, loss, pde, boundary, tau_max, lr, elapsed_s
+    model.pt            the finished weights (plain state dict) ...
+    config.json         ... and how to rebuild them; written last, so its presence
+                        marks a finished run
+
+``resume=True`` continues from ``checkpoint.pt``; because every step draws its
+samples from a generator seeded by ``(seed, step)`` and the learning rate is a
+function of the step, the resumed run ends with the same weights, bit for bit on
+CPU, as an uninterrupted one.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import csv
+import logging
+import math
+import os
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from reachbench.errors import TrainingDiverged, UsageError
+from reachbench.io import atomic_open
+
+from . import fused
+from .checkpoint import CHECKPOINT, CONFIG, LOG, load_checkpoint, save_checkpoint, save_model
+from .config import TrainingConfig
+from .device import resolve_device, torch_threads
+from .forms import ModelSpec, ValueModel, value_and_derivatives
+from .losses import hji_residual, training_loss
+from .sampling import Sampler
+from .schedule import learning_rate
+
+log = logging.getLogger(__name__)
+
+LOG_COLUMNS = ("step", "loss", "pde", "boundary", "tau_max", "lr", "elapsed_s")
+FORMAT = "reachbench-neural/1"
+
+
+@dataclass(frozen=True)
+class TrainResult:
+    """What a finished training run produced."""
+
+    model: ValueModel
+    config: TrainingConfig
+    steps: int
+    final_loss: float
+    training_time: float
+    resumed_from: int | None
+    workdir: Path
+
+
+def build_model(system, problem: str, config: TrainingConfig, seed: int,
+                device: str | torch.device = "cpu") -> ValueModel:
+    """A freshly initialised model; the same seed gives the same weights."""
+    spec = ModelSpec.from_config(config, time_scale=system.horizon)
+    with torch.random.fork_rng(devices=[]):  # leave the caller's global RNG alone
+        torch.manual_seed(int(seed))
+        model = ValueModel(system, problem, spec)
+    return model.to(device)
+
+
+def model_config(model: ValueModel, config: TrainingConfig | None = None, seed: int | None = None,
+                 **extra: Any) -> dict:
+    """The ``config.json`` content that rebuilds ``model`` (see :func:`neural.load_native`).
+
+    ``config`` and ``seed`` describe how it was trained (``None`` for a model
+    loaded from elsewhere); ``extra`` adds entries.
+    """
+    system = model.system
+    return {"format": FORMAT, "system": system.name, "parameters": system.parameters(),
+            "problem": model.problem, "spec": model.spec.to_dict(),
+            "training": None if config is None else config.to_dict(),
+            "seed": None if seed is None else int(seed), **extra}
+
+
+def train(system, config: TrainingConfig, workdir: str | os.PathLike, *, problem: str | None = None,
+          seed: int = 0, device: str = "cpu", threads: int | None = None, resume: bool = False,
+          progress: bool = False, metadata: dict[str, Any] | None = None,
+          on_step: Callable[[int, ValueModel], None] | None = None) -> TrainResult:
+    """Train a value model of ``system`` in ``workdir`` and return it.
+
+    Parameters
+    ----------
+    system : AbstractSystem
+        The shared problem definition.
+    config : TrainingConfig
+        Network, form, sampling and optimiser settings.
+    workdir : path
+        Holds the checkpoint, the log and the finished model.
+    problem : str, optional
+        ``brt``, ``brs`` or ``brat`` (default: the system's).
+    seed : int
+        Seeds the initial weights and every step's samples.
+    device : str
+        ``cpu`` or ``cuda``.
+    threads : int, optional
+        Intra-op CPU threads for the duration of training.
+    resume : bool
+        Continue from ``workdir/checkpoint.pt`` if it exists (else start afresh).
+    progress : bool
+        Show a tqdm bar (it also hides itself when stderr is not a terminal).
+    metadata : dict, optional
+        Extra entries for ``config.json`` (e.g. a cache key).
+    on_step : callable, optional
+        Called as ``on_step(completed_steps, model)`` after each step (tests use it
+        to simulate a kill, benchmarks to score the model on the way); its time
+        does not count as training time.
+
+    Raises
+    ------
+    TrainingDiverged
+        When the loss or the weights become non-finite; the last good checkpoint
+        stays in ``workdir``.
+    """
+    problem = problem or system.default_problem
+    dev = resolve_device(device)
+    workdir = Path(workdir)
+    workdir.mkdir(parents=True, exist_ok=True)
+    with torch_threads(threads):
+        return _Run(system, problem, config, workdir, seed, dev, metadata or {}).execute(
+            resume, progress, on_step)
+
+
+class _Run:
+    """State of one training run (split out of :func:`train` to keep each part short)."""
+
+    def __init__(self, system, problem, config, workdir, seed, device, metadata) -> None:
+        self.system, self.problem, self.config = system, problem, config
+        self.workdir, self.seed, self.device, self.metadata = workdir, int(seed), device, metadata
+        self.model = build_model(system, problem, config, seed, device)
+        self.optimizer = torch.optim.Adam(self.model.parameters(), lr=config.lr)
+        self.fused = config.engine == "fused" and fused.supports(self.model)
+        self.sampler = Sampler(self.model, config, system.horizon, device, torch.float32,
+                               residual=self._residual)
+        self.identity = {"system": system.name, "parameters": system.parameters(),
+                         "problem": problem, "training": config.to_dict(), "seed": self.seed}
+        self.step, self.elapsed, self.last_good = 0, 0.0, 0
+        # Loss accumulated since the last log row; saved in checkpoints so that a
+        # resumed run writes the same rows (and final loss) as an uninterrupted one.
+        self.acc = [0.0, 0.0, 0.0, 0]
+        self.final_loss = math.nan
+
+    def _residual(self, x: torch.Tensor, tau: torch.Tensor) -> torch.Tensor:
+        """The current model's HJI residual at candidate samples (no training graph)."""
+        if self.fused:
+            v, dvdt, dvdx = fused.value_and_derivatives(self.model, x, tau)
+        else:
+            with torch.enable_grad():
+                v, dvdt, dvdx = value_and_derivatives(self.model, x, tau, create_graph=False)
+        return hji_residual(self.system, self.problem, x, v.detach(), dvdt.detach(), dvdx.detach())
+
+    # -- checkpoints and log --------------------------------------------------------
+    def _restore(self) -> int | None:
+        path = self.workdir / CHECKPOINT
+        if not path.exists():
+            log.info("no checkpoint in %s; starting from scratch", self.workdir)
+            return None
+        state = load_checkpoint(path, self.device)
+        if state["config"] != self.identity:
+            raise UsageError(f"checkpoint {path} belongs to a different training configuration; "
+                             "remove it or run without --resume")
+        self.model.load_state_dict(state["model"])
+        self.optimizer.load_state_dict(state["optimizer"])
+        self.step = self.last_good = int(state["step"])
+        self.elapsed = float(state["elapsed"])
+        self.acc = [float(v) for v in state["acc"][:3]] + [int(state["acc"][3])]
+        self.final_loss = float(state["loss"])
+        self._truncate_log(self.step)
+        log.info("resumed training at step %d of %d", self.step, self.config.total_steps)
+        return self.step
+
+    def _checkpoint(self) -> None:
+        for p in self.model.parameters():
+            if not torch.isfinite(p).all():
+                self._diverged("the weights became non-finite")
+        save_checkpoint(self.workdir / CHECKPOINT, model=self.model, optimizer=self.optimizer,
+                        step=self.step, elapsed=self.elapsed, loss=self.final_loss,
+                        config=self.identity, acc=list(self.acc))
+        self.last_good = self.step
+
+    def _truncate_log(self, step: int) -> None:
+        path = self.workdir / LOG
+        rows = []
+        if path.exists():
+            with open(path, newline="", encoding="utf-8") as fh:
+                rows = [r for r in csv.DictReader(fh) if int(r["step"]) <= step]
+        self._write_log(rows)
+
+    def _write_log(self, rows) -> None:
+        with atomic_open(self.workdir / LOG, "w") as fh:
+            writer = csv.DictWriter(fh, LOG_COLUMNS, lineterminator="\n")
+            writer.writeheader()
+            writer.writerows(rows)
+
+    def _log_row(self, lr: float) -> None:
+        total, pde, bnd, n = self.acc
+        self.final_loss = total / max(n, 1)
+        row = {"step": self.step, "loss": f"{self.final_loss:.6e}", "pde": f"{pde / max(n, 1):.6e}",
+               "boundary": f"{bnd / max(n, 1):.6e}",
+               "tau_max": f"{self.sampler.window(self.step - 1):.6g}", "lr": f"{lr:.6g}",
+               "elapsed_s": f"{self.elapsed:.3f}"}
+        with open(self.workdir / LOG, "a", newline="", encoding="utf-8") as fh:
+            csv.DictWriter(fh, LOG_COLUMNS, lineterminator="\n").writerow(row)
+        self.acc = [0.0, 0.0, 0.0, 0]
+
+    def _diverged(self, what: str) -> None:
+        raise TrainingDiverged(
+            f"training diverged at step {self.step + 1}: {what}; the last good checkpoint "
+            f"(step {self.last_good}) is kept in {self.workdir}; lower the learning rate, "
+            f"e.g. --neural-set lr={self.config.lr / 2:g}")
+
+    # -- the loop ---------------------------------------------------------------------
+    def _one_step(self) -> tuple[float, float, float]:
+        c = self.config
+        pde_active = self.step >= c.pretrain_steps
+        x, tau = self.sampler.sample(self.step, self.seed)
+        b = self.model.boundary(x) if c.form == "vanilla" else None
+
+        def loss_fn(v, dvdt, dvdx):
+            return training_loss(self.system, self.problem, c.form, x, tau, v, dvdt, dvdx, b,
+                                 pde_active=pde_active, pde_weight=c.pde_weight, kind=c.loss)
+
+        self.optimizer.zero_grad(set_to_none=True)
+        if pde_active and self.fused:
+            terms = fused.loss_and_gradients(self.model, x, tau, loss_fn)
+        else:
+            if pde_active:
+                v, dvdt, dvdx = value_and_derivatives(self.model, x, tau, create_graph=True)
+            else:  # pretraining: the boundary term needs V only
+                v, dvdt, dvdx = self.model(x, tau), None, None
+            terms = loss_fn(v, dvdt, dvdx)
+            terms.total.backward()
+        value = float(terms.total.detach())
+        if not math.isfinite(value):
+            self._diverged(f"the loss is {value}")
+        self.optimizer.step()
+        return value, float(terms.pde.detach()), float(terms.boundary.detach())
+
+    def execute(self, resume: bool, progress: bool, on_step) -> TrainResult:
+        from tqdm import tqdm
+
+        c = self.config
+        resumed = self._restore() if resume else None
+        if resumed is None:
+            for name in (CHECKPOINT, CONFIG):
+                with contextlib.suppress(FileNotFoundError):
+                    (self.workdir / name).unlink()
+            self._write_log([])
+        total = c.total_steps
+        log.info("training %s (%s, %s form, %dx%d %s) for %d steps on %s", self.system.name,
+                 self.problem, c.form, c.depth, c.width, c.activation, total, self.device)
+        bar = tqdm(total=total, initial=self.step, desc="neural", unit="step",
+                   disable=None if progress else True, dynamic_ncols=True)
+        self.model.train()
+        started = time.perf_counter() - self.elapsed
+        try:
+            while self.step < total:
+                lr = learning_rate(c, self.step)
+                for group in self.optimizer.param_groups:
+                    group["lr"] = lr
+                loss, pde, bnd = self._one_step()
+                self.step += 1
+                self.elapsed = time.perf_counter() - started
+                w = self.acc
+                self.acc = [w[0] + loss, w[1] + pde, w[2] + bnd, w[3] + 1]
+                if self.step % c.log_every == 0 or self.step == total:
+                    self._log_row(lr)
+                    bar.set_postfix(loss=f"{self.final_loss:.3e}",
+                                    tau=f"{self.sampler.window(self.step - 1):.3f}", refresh=False)
+                if self.step % c.checkpoint_every == 0 or self.step == total:
+                    self._checkpoint()
+                bar.update(1)
+                if on_step is not None:
+                    paused = time.perf_counter()
+                    on_step(self.step, self.model)
+                    started += time.perf_counter() - paused  # callbacks are not training time
+        finally:
+            bar.close()
+        self.model.eval()
+        meta = {**self.metadata, "steps_done": self.step, "final_loss": self.final_loss,
+                "training_time_s": self.elapsed, "device": str(self.device)}
+        save_model(self.workdir, self.model, model_config(self.model, c, self.seed, **meta))
+        return TrainResult(self.model, c, self.step, self.final_loss, self.elapsed, resumed,
+                           self.workdir)

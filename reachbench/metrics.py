@@ -1,0 +1,178 @@
+"""Value and BRT error metrics on a common grid (pure numpy functions of arrays).
+
+Volume convention
+-----------------
+Every node of the uniform evaluation grid stands for one cell of equal volume
+(periodic axes hold no duplicate end point, so the nodes tile the domain; on
+non-periodic axes the edge nodes count as full cells, a bias of order one cell
+width, the same for every solver). A volume "as a percentage of the domain" is
+therefore ``100 * (number of nodes) / (total number of nodes)``. Nodes where
+either array is not finite are left out of both counts.
+
+The BRT is ``{V <= 0}``; a node is *marked safe* when ``V > 0``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+import numpy as np
+
+
+def _pair(reference, approx) -> tuple[np.ndarray, np.ndarray]:
+    ref = np.asarray(reference, dtype=float)
+    app = np.asarray(approx, dtype=float)
+    if ref.shape != app.shape:
+        raise ValueError(f"reference shape {ref.shape} differs from approx shape {app.shape}")
+    return ref, app
+
+
+def value_errors(reference, approx, mask=None) -> dict[str, float]:
+    """Pointwise errors of ``approx`` against ``reference`` over the nodes in ``mask``.
+
+    Parameters
+    ----------
+    reference, approx : array_like
+        Values on the same grid (any equal shapes).
+    mask : array_like of bool, optional
+        Nodes to include (default: all). Nodes where either array is not finite
+        are always excluded.
+
+    Returns
+    -------
+    dict
+        ``mse`` (mean squared error), ``mae`` (mean absolute error),
+        ``max_error`` (largest absolute error) and ``count`` (nodes used). With
+        no node selected the three errors are ``nan``.
+    """
+    ref, app = _pair(reference, approx)
+    keep = np.isfinite(ref) & np.isfinite(app)
+    if mask is not None:
+        mask = np.asarray(mask, dtype=bool)
+        if mask.shape != ref.shape:
+            raise ValueError(f"mask shape {mask.shape} differs from values shape {ref.shape}")
+        keep &= mask
+    n = int(keep.sum())
+    if n == 0:
+        return {"mse": float("nan"), "mae": float("nan"), "max_error": float("nan"), "count": 0}
+    err = np.abs(app[keep] - ref[keep])
+    return {"mse": float(np.mean(err**2)), "mae": float(np.mean(err)),
+            "max_error": float(err.max()), "count": n}
+
+
+def boundary_band(reference, width: float) -> np.ndarray:
+    """Nodes within ``width`` (in value units) of the reference BRT boundary: ``|V_ref| <= width``.
+
+    The targets of the systems are signed distances, so near the zero level set
+    ``|V|`` approximates the distance to the boundary and ``width`` reads as a length.
+    """
+    if not width >= 0:
+        raise ValueError(f"band width {width!r} must be non-negative")
+    ref = np.asarray(reference, dtype=float)
+    with np.errstate(invalid="ignore"):
+        return np.abs(ref) <= width
+
+
+def brt_errors(reference, approx) -> dict[str, float]:
+    """Disagreement of the BRTs ``{approx <= 0}`` and ``{reference <= 0}``.
+
+    Percentages are of the whole domain volume (see the module's volume convention).
+
+    Returns
+    -------
+    dict
+        ``false_safe_pct``: truly unsafe (reference ``V <= 0``) but marked safe
+        (approx ``V > 0``), the dangerous error; ``false_unsafe_pct``: the reverse
+        (conservatism); ``volume_error_pct``: their sum, the paper's "BRT volume
+        error" (the symmetric difference); ``iou``: intersection over union of the
+        two BRTs (1 when both are empty); ``reference_volume_pct`` and
+        ``approx_volume_pct``: the two BRT volumes; ``volume_difference_pct``:
+        approx minus reference volume (negative: optimistic).
+    """
+    ref, app = _pair(reference, approx)
+    keep = np.isfinite(ref) & np.isfinite(app)
+    total = int(keep.sum())
+    if total == 0:
+        raise ValueError("no node where both value arrays are finite")
+    in_ref = (ref <= 0) & keep
+    in_app = (app <= 0) & keep
+    false_safe = int(np.count_nonzero(in_ref & ~in_app))
+    false_unsafe = int(np.count_nonzero(in_app & ~in_ref))
+    inter = int(np.count_nonzero(in_ref & in_app))
+    union = inter + false_safe + false_unsafe
+    pct = 100.0 / total
+    return {
+        "volume_error_pct": (false_safe + false_unsafe) * pct,
+        "false_safe_pct": false_safe * pct,
+        "false_unsafe_pct": false_unsafe * pct,
+        "iou": inter / union if union else 1.0,
+        "reference_volume_pct": int(in_ref.sum()) * pct,
+        "approx_volume_pct": int(in_app.sum()) * pct,
+        "volume_difference_pct": (int(in_app.sum()) - int(in_ref.sum())) * pct,
+    }
+
+
+@dataclass(frozen=True)
+class MetricInfo:
+    """What a metric measures: its unit, which direction is better, one line of help.
+
+    ``better`` is ``"lower"``, ``"higher"``, ``"equal"`` (any change is a change),
+    or ``"info"`` (timings and counts that a regression check never fails on).
+    """
+
+    unit: str
+    better: str
+    help: str
+
+
+#: Every metric this package writes, for reports, ``compare`` and ``check``.
+METRICS: Mapping[str, MetricInfo] = {
+    "mse": MetricInfo("", "lower", "mean squared error of V against the reference"),
+    "mae": MetricInfo("", "lower", "mean absolute error of V against the reference"),
+    "max_error": MetricInfo("", "lower", "largest absolute error of V against the reference"),
+    "band_mse": MetricInfo("", "lower", "MSE on the band |V_ref| <= width around the BRT boundary"),
+    "band_mae": MetricInfo("", "lower", "MAE on the band around the BRT boundary"),
+    "band_max_error": MetricInfo("", "lower", "largest absolute error on the band"),
+    "volume_error_pct": MetricInfo("%", "lower", "BRT volume error: false-safe + false-unsafe"),
+    "false_safe_pct": MetricInfo("%", "lower", "truly unsafe states marked safe (dangerous)"),
+    "false_unsafe_pct": MetricInfo("%", "lower", "truly safe states marked unsafe"),
+    "iou": MetricInfo("", "higher", "intersection over union of the two BRTs"),
+    "brt_volume_pct": MetricInfo("%", "equal", "the solver's BRT volume"),
+    "volume_difference_pct": MetricInfo("%", "equal", "BRT volume minus the reference's"),
+    "rollout_marked_safe": MetricInfo("count", "info", "rolled-out initial states marked safe"),
+    "rollout_violations": MetricInfo("count", "lower", "marked-safe rollouts that entered the target"),
+    "rollout_violation_rate_pct": MetricInfo("%", "lower", "violations among marked-safe rollouts"),
+    "rollout_violation_ucb_pct": MetricInfo(
+        "%", "lower", "one-sided 95 % Clopper-Pearson upper bound of the violation rate"),
+    "rollout_start_in_target": MetricInfo(
+        "count", "lower", "violations at t = 0: marked safe although l(x0) <= 0"),
+    "rollout_left_domain_pct": MetricInfo("%", "info", "marked-safe rollouts that left the domain box"),
+    "conservatism_pct": MetricInfo("%", "lower", "truly safe sampled states the solver marks unsafe"),
+    "rollout_time": MetricInfo("s", "info", "wall time of the rollouts"),
+    "delta_level": MetricInfo("", "lower", "recovered delta: {V > delta} has no sampled violation"),
+    "delta_rounds": MetricInfo("count", "info", "scenario rounds of the delta recovery"),
+    "delta_samples": MetricInfo("count", "info", "samples per scenario round (N(eps, beta))"),
+    "delta_verified": MetricInfo("bool", "higher", "1 when the last round had no violation"),
+    "delta_epsilon": MetricInfo("", "info", "guaranteed violation-rate bound epsilon"),
+    "delta_beta": MetricInfo("", "info", "confidence parameter beta (guarantee holds w.p. 1 - beta)"),
+    "recovered_safe_volume_pct": MetricInfo("%", "higher", "volume of {V > delta}"),
+    "recovered_false_safe_pct": MetricInfo("%", "lower", "volume of {V > delta} truly unsafe"),
+    # written by the grid runner
+    "solve_time": MetricInfo("s", "info", "grid solve wall time (0 work on a cache hit)"),
+    "cache_hit": MetricInfo("bool", "info", "the ground truth came from the cache"),
+    "time_steps": MetricInfo("count", "info", "time steps of the grid solve"),
+    "grid_points": MetricInfo("count", "info", "nodes of the grid"),
+    "brt_volume_fraction": MetricInfo("fraction", "equal", "the solver's BRT volume as a fraction"),
+    # written by the neural runner
+    "training_time": MetricInfo("s", "info", "neural training wall time"),
+    "final_loss": MetricInfo("", "lower", "training loss at the last step"),
+    "training_steps": MetricInfo("count", "info", "training steps done"),
+    "grid_eval_time": MetricInfo("s", "info", "time to sample the network on the run's grid"),
+    "parameters": MetricInfo("count", "info", "trainable parameters of the network"),
+}
+
+
+def metric_info(name: str) -> MetricInfo | None:
+    """The :class:`MetricInfo` of ``name`` (``None`` for a metric this package does not know)."""
+    return METRICS.get(name)
