@@ -122,6 +122,34 @@ def _scorer(args, config, grid, truth, system):
     return on_step
 
 
+def _train(args, system, grid, truth, config):
+    """Train in ``--workdir``; ``None`` when a ``--chunk-minutes`` pause stopped it."""
+    import neural
+
+    if not args.resume:
+        shutil.rmtree(args.workdir, ignore_errors=True)
+    args.workdir.mkdir(parents=True, exist_ok=True)
+    try:
+        return neural.train(system, config, args.workdir, seed=args.seed, threads=args.threads,
+                            progress=not args.no_progress, resume=args.resume,
+                            on_step=_scorer(args, config, grid, truth, system))
+    except _Pause:
+        return None
+
+
+def _trained(model_pt: Path):
+    """A finished model from disk, with the training time and steps it recorded."""
+    from types import SimpleNamespace
+
+    import neural
+
+    meta = json.loads((model_pt.parent / "config.json").read_text())
+    config = neural.TrainingConfig.from_dict(meta["training"])
+    return SimpleNamespace(model=neural.load_native(model_pt), config=config,
+                           training_time=float(meta["training_time_s"]),
+                           steps=int(meta["steps_done"]), final_loss=float(meta["final_loss"]))
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--profile", default="quick")
@@ -138,6 +166,9 @@ def main(argv=None) -> int:
                    help="tuning: stop at a checkpoint after this long and exit 75; "
                         "continue with --resume (so a long run can share the CPU lock)")
     p.add_argument("--resume", action="store_true", help="continue the run in --workdir")
+    p.add_argument("--model", type=Path, default=None, metavar="MODEL_PT",
+                   help="score this trained model.pt (e.g. from the results cache of a "
+                        "`reachbench run`) instead of training; its recorded training time counts")
     args = p.parse_args(argv)
 
     import torch
@@ -152,17 +183,15 @@ def main(argv=None) -> int:
     truth = ground_truth(system, grid, args.results).final
     overrides = dict(item.split("=", 1) for item in args.neural_set)
     config = neural.resolve_profile(args.profile, overrides)
-    if not args.resume:
-        shutil.rmtree(args.workdir, ignore_errors=True)
-    args.workdir.mkdir(parents=True, exist_ok=True)
     load_before = os.getloadavg()
-    try:
-        result = neural.train(system, config, args.workdir, seed=args.seed, threads=args.threads,
-                              progress=not args.no_progress, resume=args.resume,
-                              on_step=_scorer(args, config, grid, truth, system))
-    except _Pause:
-        print("paused at a checkpoint; continue with --resume", file=sys.stderr)
-        return 75
+    if args.model is not None:
+        result = _trained(args.model)
+        config = result.config
+    else:
+        result = _train(args, system, grid, truth, config)
+        if result is None:
+            print("paused at a checkpoint; continue with --resume", file=sys.stderr)
+            return 75
     load_after = os.getloadavg()
     nv = neural.NeuralValue(result.model)
     started = time.perf_counter()
@@ -171,10 +200,11 @@ def main(argv=None) -> int:
     numbers = {"training_time_s": result.training_time, "steps": result.steps,
                "final_loss": result.final_loss, "grid_eval_time_s": eval_time,
                **scores(truth, approx), **throughput(nv, system)}
-    curve_file = args.workdir / "curve.jsonl"
+    curve_file = (args.model.parent if args.model else args.workdir) / "curve.jsonl"
     curve = [json.loads(line) for line in curve_file.read_text().splitlines()] \
         if curve_file.exists() else []
-    report = {"profile": args.profile, "overrides": overrides, "seed": args.seed,
+    report = {"profile": args.profile, "overrides": overrides,
+              "model": None if args.model is None else str(args.model), "seed": args.seed,
               "threads": args.threads, "resumed": args.resume, "config": config.to_dict(),
               "numbers": numbers, "curve": curve, "goals": GOALS,
               "load_average_before_after": [load_before, load_after],

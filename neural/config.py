@@ -61,9 +61,16 @@ class TrainingConfig:
     lr, lr_schedule, lr_final_ratio, lr_decay_fraction
         Adam learning rate and its decay to ``lr * lr_final_ratio`` over the last
         ``lr_decay_fraction`` of all steps (``cosine`` or a single ``step``).
-    pde_weight, loss
-        Weight of the PDE term in the vanilla form, and the residual norm (mean
-        absolute ``l1`` or mean squared ``l2``).
+    pde_weight, loss, negative_weight
+        Weight of the PDE term in the vanilla form; the residual norm (mean
+        absolute ``l1`` or mean squared ``l2``); the weight of negative residuals
+        (``dV/dtau < H``) relative to positive ones. Why not 1: a smooth network can
+        satisfy the PDE almost everywhere with a wrong branch of the solution,
+        joined to the right one along a thin line of large *negative* residual
+        (on Air3D, a kink the viscosity solution does not have, which grows the BRT
+        by "tails" of ~1.5 % of the volume). A symmetric mean barely sees a line;
+        weighting its sign 4x makes it costlier than the true solution's kinks and
+        cut the MSE of an Air3D proxy 20-fold (reports/BENCHMARKS.md).
     engine
         ``fused``: hand-written derivatives of the sine MLP (:mod:`neural.fused`,
         about twice as fast on a CPU); ``autograd``: double backward through
@@ -98,6 +105,7 @@ class TrainingConfig:
     lr_final_ratio: float = 0.1
     lr_decay_fraction: float = 0.2
     pde_weight: float = 1.0
+    negative_weight: float = 1.0
     loss: str = "l1"
     engine: str = "fused"
     checkpoint_every: int = 1000
@@ -126,7 +134,7 @@ class TrainingConfig:
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise UsageError(f"neural setting {name}={value!r}: must be positive")
-        non_negative = ("pretrain_steps", "time_margin", "pde_weight")
+        non_negative = ("pretrain_steps", "time_margin", "pde_weight", "negative_weight")
         for name in non_negative:
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0):

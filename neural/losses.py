@@ -42,8 +42,11 @@ def hji_residual(system, problem: str, x: torch.Tensor, v: torch.Tensor, dvdt: t
     return r
 
 
-def _norm(r: torch.Tensor, kind: str) -> torch.Tensor:
-    return r.abs().mean() if kind == "l1" else (r * r).mean()
+def _norm(r: torch.Tensor, kind: str, negative_weight: float = 1.0) -> torch.Tensor:
+    m = r.abs() if kind == "l1" else r * r
+    if negative_weight != 1.0:
+        m = torch.where(r < 0, negative_weight * m, m)
+    return m.mean()
 
 
 @dataclass(frozen=True)
@@ -57,7 +60,8 @@ class LossTerms:
 
 def training_loss(system, problem: str, form: str, x: torch.Tensor, tau: torch.Tensor,
                   v: torch.Tensor, dvdt: torch.Tensor, dvdx: torch.Tensor, b: torch.Tensor,
-                  *, pde_active: bool, pde_weight: float, kind: str) -> LossTerms:
+                  *, pde_active: bool, pde_weight: float, kind: str,
+                  negative_weight: float = 1.0) -> LossTerms:
     """The loss of one batch.
 
     ``exact``: the PDE residual only (the boundary condition is built in).
@@ -65,7 +69,8 @@ def training_loss(system, problem: str, form: str, x: torch.Tensor, tau: torch.T
     times the PDE residual (only once ``pde_active``, i.e. after pretraining).
     """
     zero = v.new_zeros(())
-    pde = _norm(hji_residual(system, problem, x, v, dvdt, dvdx), kind) if pde_active else zero
+    pde = (_norm(hji_residual(system, problem, x, v, dvdt, dvdx), kind, negative_weight)
+           if pde_active else zero)
     if form == "exact":
         return LossTerms(pde, pde, zero)
     at_zero = tau == 0

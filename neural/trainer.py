@@ -229,7 +229,8 @@ class _Run:
 
         def loss_fn(v, dvdt, dvdx):
             return training_loss(self.system, self.problem, c.form, x, tau, v, dvdt, dvdx, b,
-                                 pde_active=pde_active, pde_weight=c.pde_weight, kind=c.loss)
+                                 pde_active=pde_active, pde_weight=c.pde_weight, kind=c.loss,
+                                 negative_weight=c.negative_weight)
 
         self.optimizer.zero_grad(set_to_none=True)
         if pde_active and self.fused:

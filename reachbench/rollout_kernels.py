@@ -15,6 +15,8 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
+from .interpolation import _strides
+
 
 @nb.njit(cache=True, inline="always")
 def _cell(xq, lo, h, n, periodic):
@@ -48,15 +50,6 @@ def _diff(va, vb, theta, base, i, n, s, h, periodic):
     if theta == 0.0:
         return da * scale
     return ((1.0 - theta) * da + theta * (vb[up] - vb[dn])) * scale
-
-
-@nb.njit(cache=True)
-def _strides(shape):
-    nd = shape.shape[0]
-    strides = np.ones(nd, np.int64)
-    for d in range(nd - 2, -1, -1):
-        strides[d] = strides[d + 1] * shape[d + 1]
-    return strides
 
 
 @nb.njit(cache=True)

@@ -16,14 +16,6 @@ from reachbench.errors import UsageError
 from reachbench.systems import Integrator1D, make_system
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
-
-
 def _model(system, dtype=torch.float64, **settings):
     config = neural.TrainingConfig(width=16, depth=3, tau0_fraction=0.2, **settings)
     return neural.build_model(system, system.default_problem, config, seed=3).to(dtype)
@@ -135,6 +127,27 @@ def test_residuals_of_each_problem():
     expected = min(max(pde, 0.2 - l), 0.2 - g)
     assert float(hji_residual(walled, "brat", x, v, dvdt, dvdx)) == pytest.approx(expected)
     assert walled.default_problem == "brat"
+
+
+def test_negative_residuals_weigh_negative_weight_times_more():
+    """The loss is the weighted mean |r| (l1) or r^2 (l2); weight 1 is the plain mean."""
+    system = make_system("integrator1d")
+    x = torch.tensor([[5.0], [5.0], [5.0]])  # far outside the target: V - l < 0, r = pde
+    h = system.hamiltonian((x[:, 0],), (torch.zeros(3),), torch)
+    dvdt = torch.tensor([0.3, -0.1, -0.2]) + h
+    v, dvdx = torch.zeros(3), torch.zeros(3, 1)
+    r = [0.3, -0.1, -0.2]
+
+    def loss(kind, w):
+        return float(training_loss(system, "brt", "exact", x, torch.ones(3), v, dvdt, dvdx, None,
+                                   pde_active=True, pde_weight=1.0, kind=kind,
+                                   negative_weight=w).total)
+
+    assert loss("l1", 1.0) == pytest.approx(sum(abs(a) for a in r) / 3)
+    assert loss("l1", 4.0) == pytest.approx((0.3 + 4 * 0.1 + 4 * 0.2) / 3)
+    assert loss("l2", 4.0) == pytest.approx((0.09 + 4 * 0.01 + 4 * 0.04) / 3)
+    with pytest.raises(UsageError, match="negative_weight"):
+        neural.resolve_profile("ci", {"negative_weight": "-1"})
 
 
 @dataclass(frozen=True)

@@ -20,14 +20,6 @@ SMALL = {"steps": "60", "points": "256", "checkpoint_every": "20", "log_every": 
          "residual_fraction": "0.2"}
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
-
-
 def _errors(model, system, tau):
     x = np.linspace(-2.0, 2.0, 401)[:, None]
     v = neural.NeuralValue(model).value(x, tau)
