@@ -71,6 +71,12 @@ class TrainingConfig:
         by "tails" of ~1.5 % of the volume). A symmetric mean barely sees a line;
         weighting its sign 4x makes it costlier than the true solution's kinks and
         cut the MSE of an Air3D proxy 20-fold (reports/BENCHMARKS.md).
+    negative_weight_until, negative_weight_final
+        ``negative_weight`` holds for the first ``negative_weight_until`` of all
+        steps, ``negative_weight_final`` after. The weight also shifts the level of
+        V (a larger weight biases V up, towards false-safe; weight 1 leaves the
+        BRT too large); a lighter final weight keeps the branch chosen early and
+        trims the bias.
     engine
         ``fused``: hand-written derivatives of the sine MLP (:mod:`neural.fused`,
         about twice as fast on a CPU); ``autograd``: double backward through
@@ -106,6 +112,8 @@ class TrainingConfig:
     lr_decay_fraction: float = 0.2
     pde_weight: float = 1.0
     negative_weight: float = 1.0
+    negative_weight_until: float = 1.0
+    negative_weight_final: float = 1.0
     loss: str = "l1"
     engine: str = "fused"
     checkpoint_every: int = 1000
@@ -134,13 +142,14 @@ class TrainingConfig:
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise UsageError(f"neural setting {name}={value!r}: must be positive")
-        non_negative = ("pretrain_steps", "time_margin", "pde_weight", "negative_weight")
+        non_negative = ("pretrain_steps", "time_margin", "pde_weight", "negative_weight",
+                        "negative_weight_final")
         for name in non_negative:
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0):
                 raise UsageError(f"neural setting {name}={value!r}: must be zero or positive")
         shares = ("tau0_fraction", "boundary_fraction", "level_fraction", "residual_fraction")
-        for name in shares + ("lr_final_ratio", "lr_decay_fraction"):
+        for name in shares + ("lr_final_ratio", "lr_decay_fraction", "negative_weight_until"):
             value = getattr(self, name)
             if not 0.0 <= value <= 1.0:
                 raise UsageError(f"neural setting {name}={value!r}: must lie in [0, 1]")

@@ -43,6 +43,7 @@ def hji_residual(system, problem: str, x: torch.Tensor, v: torch.Tensor, dvdt: t
 
 
 def _norm(r: torch.Tensor, kind: str, negative_weight: float = 1.0) -> torch.Tensor:
+    """Mean ``|r|`` (l1) or ``r^2`` (l2), negative residuals ``negative_weight`` times over."""
     m = r.abs() if kind == "l1" else r * r
     if negative_weight != 1.0:
         m = torch.where(r < 0, negative_weight * m, m)

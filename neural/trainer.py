@@ -226,11 +226,13 @@ class _Run:
         pde_active = self.step >= c.pretrain_steps
         x, tau = self.sampler.sample(self.step, self.seed)
         b = self.model.boundary(x) if c.form == "vanilla" else None
+        early = self.step < c.negative_weight_until * c.total_steps
+        weight = c.negative_weight if early else c.negative_weight_final
 
         def loss_fn(v, dvdt, dvdx):
             return training_loss(self.system, self.problem, c.form, x, tau, v, dvdt, dvdx, b,
                                  pde_active=pde_active, pde_weight=c.pde_weight, kind=c.loss,
-                                 negative_weight=c.negative_weight)
+                                 negative_weight=weight)
 
         self.optimizer.zero_grad(set_to_none=True)
         if pde_active and self.fused:
