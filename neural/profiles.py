@@ -10,12 +10,12 @@ from .config import TrainingConfig
 
 PROFILES: dict[str, TrainingConfig] = {
     # Tuned on Air3D with 2 CPU threads (reports/BENCHMARKS.md, "Neural solver"): a
-    # 3 x 128 sine net, the exact form, 5k uniform points a step, 13k steps with the
+    # 3 x 128 sine net, the exact form, 5k uniform points a step, 12k steps with the
     # curriculum over the first 70 % (to 1.1 T), Adam 1e-4 with a cosine decay over the
     # last half, and negative residuals weighted 4x (2.5x once the curriculum is done):
     # the weight removes the spurious BRT "tails" a symmetric loss leaves.
     "quick": TrainingConfig(
-        steps=13000, curriculum_fraction=0.7, time_margin=0.1, lr=1e-4, lr_schedule="cosine",
+        steps=12000, curriculum_fraction=0.7, time_margin=0.1, lr=1e-4, lr_schedule="cosine",
         lr_decay_fraction=0.5, lr_final_ratio=0.05, negative_weight=4.0,
         negative_weight_until=0.7, negative_weight_final=2.5),
     # The DeepReach paper (Sec. V-A): 3 hidden 512-wide layers in DeepReach's count

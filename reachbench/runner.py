@@ -99,6 +99,7 @@ def execute(request: RunRequest) -> RunContext:
     out = request.out
     out.parent.mkdir(parents=True, exist_ok=True)
     staging = out.parent / f".{out.name}.partial-{os.getpid()}"
+    _remove_stale_staging(out)
     shutil.rmtree(staging, ignore_errors=True)
     staging.mkdir()
     ctx = RunContext(request, staging)
@@ -126,6 +127,25 @@ def execute(request: RunRequest) -> RunContext:
         shutil.rmtree(staging, ignore_errors=True)
         raise
     return ctx
+
+
+def _remove_stale_staging(out: Path) -> None:
+    """Delete staging folders of ``out`` left by killed runs (their process is gone)."""
+    for path in out.parent.glob(f".{out.name}.partial-*"):
+        pid = path.name.rsplit("-", 1)[-1]
+        if pid.isdigit() and not _alive(int(pid)):
+            log.info("removing %s, left by a run that was killed", path)
+            shutil.rmtree(path, ignore_errors=True)
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
 
 
 def _ordered(names) -> list[str]:
