@@ -86,16 +86,23 @@ def _load_checkpoint(request):
     return load_native(path, request.system, opts.get("problem"))
 
 
+#: The modules of ``neural/`` whose code decides the trained weights. Inference, loading
+#: and checkpoint I/O are left out: editing them must not throw away trained models.
+TRAINING_MODULES = ("config", "forms", "fused", "losses", "model", "profiles", "sampling",
+                    "scaling", "schedule", "trainer")
+
+
 def cache_spec(request, config) -> dict[str, Any]:
     """Everything that determines the trained weights (the cache key is its digest)."""
     import neural
 
     opts = request.options
     package = Path(neural.__file__).parent
+    training_sources = [package / f"{name}.py" for name in TRAINING_MODULES]
     device = str(opts.get("device") or "cpu").split(":")[0]
     return {
         "solver": "neural",
-        "neural_source": source_hash(sorted(package.glob("*.py"))),
+        "neural_source": source_hash(training_sources),
         "system": request.system.name,
         "system_source": system_source_hash(request.system),
         "parameters": request.system.parameters(),

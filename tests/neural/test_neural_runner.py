@@ -131,3 +131,17 @@ def test_cli_end_to_end_with_the_grid_solver(tmp_path, capsys):
     np.testing.assert_array_equal(grid.grid.axes[0], net.grid.axes[0])
     text = (out / "metrics.csv").read_text()
     assert "neural,training_time" in text and "neural,final_loss" in text
+
+
+def test_cache_key_covers_exactly_the_training_modules():
+    """Every module that shapes the weights is hashed; inference-side edits keep the cache."""
+    from pathlib import Path
+
+    import neural
+    from reachbench.runners.neural import TRAINING_MODULES
+
+    package = Path(neural.__file__).parent
+    modules = {p.stem for p in package.glob("*.py")} - {"__init__"}
+    assert set(TRAINING_MODULES) <= modules
+    weights_free = {"inference", "loading", "checkpoint", "deepreach_checkpoint", "device"}
+    assert modules - set(TRAINING_MODULES) == weights_free
