@@ -37,37 +37,21 @@ def ground_truth(system, grid, results: Path):
     """The very_high grid solution at tau in {0, T}, from the result cache when possible."""
     import gridsolver
 
-    from reachbench.runners.grid import cache_spec
+    from reachbench.runners.grid import cached_solve
     from reachbench.store import ResultStore
 
     settings = gridsolver.SolverSettings.with_accuracy("very_high")
-    times = [0.0, system.horizon]
-    spec = cache_spec(system, grid, times, settings, "brt")
-    store = ResultStore(results / "cache")
-    vf = store.get("grid", spec)
-    if vf is None:
-        print("solving the 101^3 ground truth (about 25 s on 2 cores) ...", file=sys.stderr)
-        vf = gridsolver.solve(system, grid, times, settings, problem="brt")
-        store.put("grid", spec, vf)
+    print("grid ground truth (cached, or about 25 s on 2 cores) ...", file=sys.stderr)
+    vf, _, _ = cached_solve(ResultStore(results / "cache"), system, grid, [0.0, system.horizon],
+                            settings, "brt")
     return vf
 
 
 def scores(reference: np.ndarray, approx: np.ndarray) -> dict:
-    """MSE and BRT volume errors (reachbench.metrics where available)."""
-    try:
-        from reachbench.metrics import brt_errors, value_errors
-    except ImportError:  # the metrics module is written in parallel; same definitions
-        err = approx - reference
-        ref_in, app_in = reference <= 0, approx <= 0
-        n = reference.size
-        return {"mse": float(np.mean(err**2)), "mae": float(np.mean(np.abs(err))),
-                "max_error": float(np.abs(err).max()),
-                "volume_error_pct": 100.0 * np.count_nonzero(ref_in != app_in) / n,
-                "false_safe_pct": 100.0 * np.count_nonzero(ref_in & ~app_in) / n,
-                "false_unsafe_pct": 100.0 * np.count_nonzero(app_in & ~ref_in) / n}
-    out = dict(value_errors(reference, approx))
-    out.update(brt_errors(reference, approx))
-    return out
+    """MSE and BRT volume errors, the definitions every run report uses."""
+    from reachbench.metrics import brt_errors, value_errors
+
+    return {**value_errors(reference, approx), **brt_errors(reference, approx)}
 
 
 def throughput(nv, system, n: int = 1 << 17, repeats: int = 3) -> dict:

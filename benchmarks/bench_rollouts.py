@@ -29,22 +29,17 @@ import numpy as np
 
 def reference(grid_n: int, accuracy: str, n_times: int, results: Path):
     """The cached (or freshly solved) Air3D grid value function."""
-    from gridsolver import SolverSettings, solve
+    from gridsolver import SolverSettings
 
     from reachbench import Grid, make_system
-    from reachbench.runners.grid import cache_spec
+    from reachbench.runners.grid import cached_solve
     from reachbench.store import ResultStore
 
     system = make_system("air3d")
     grid = Grid.for_system(system, grid_n)
     times = np.linspace(0.0, system.horizon, n_times)
-    settings = SolverSettings.with_accuracy(accuracy)
-    spec = cache_spec(system, grid, times, settings, "brt")
-    store = ResultStore(results / "cache")
-    vf = store.get("grid", spec)
-    if vf is None:
-        vf = solve(system, grid, times, settings, problem="brt")
-        store.put("grid", spec, vf)
+    vf, _, _ = cached_solve(ResultStore(results / "cache"), system, grid, times,
+                            SolverSettings.with_accuracy(accuracy), "brt")
     return system, vf
 
 

@@ -153,7 +153,7 @@ class EvaluationSettings:
         return scenario_sample_size(self.epsilon, self.beta)
 
     def to_dict(self) -> dict[str, Any]:
-        return {k: v for k, v in asdict(self).items()}
+        return asdict(self)
 
 
 def validate_options(request) -> None:

@@ -62,27 +62,39 @@ def cache_spec(system, grid, times, settings, problem: str, save: str = "all") -
     }
 
 
-def solve_cached(ctx: RunContext):
-    """The reference value function for this run, from the cache when possible."""
+def cached_solve(store, system, grid, times, settings, problem: str, *, save: str = "all",
+                 use_cache: bool = True, progress=False):
+    """``(vf, key, hit)``: the grid solution from ``store`` when cached, else solved (and stored).
+
+    Shared by runs and benchmarks, so that both read and fill the same cache entries.
+    """
     from gridsolver import solve
 
+    spec = cache_spec(system, grid, times, settings, problem, save)
+    key = digest(spec)
+    vf = store.get("grid", spec) if use_cache else None
+    if vf is not None:
+        return vf, key, True
+    started = time.perf_counter()
+    vf = solve(system, grid, times, settings, problem=problem, progress=progress, save_times=save)
+    log.info("grid solve took %.2f s", time.perf_counter() - started)
+    if use_cache:
+        store.put("grid", spec, vf)
+        vf = store.get("grid", spec) or vf
+    return vf, key, False
+
+
+def solve_cached(ctx: RunContext):
+    """The reference value function for this run, from the cache when possible."""
     req = ctx.request
     settings = settings_from_options(req.options)
     problem = req.options.get("problem") or req.system.default_problem
-    save = req.options.get("save", "all")
-    spec = cache_spec(req.system, req.grid, req.times, settings, problem, save)
-    key = digest(spec)
-    vf = ctx.store.get("grid", spec) if req.use_cache else None
-    if vf is not None:
+    vf, key, hit = cached_solve(ctx.store, req.system, req.grid, req.times, settings, problem,
+                                save=req.options.get("save", "all"), use_cache=req.use_cache,
+                                progress=req.progress)
+    if hit:
         ctx.note(f"grid: reused cached ground truth {key[:12]} ({ctx.store.path('grid', key)})")
         return vf, key, True
-    started = time.perf_counter()
-    vf = solve(req.system, req.grid, req.times, settings, problem=problem, progress=req.progress,
-               save_times=save)
-    log.info("grid solve took %.2f s", time.perf_counter() - started)
-    if req.use_cache:
-        ctx.store.put("grid", spec, vf)
-        vf = ctx.store.get("grid", spec) or vf
     ctx.note(f"grid: solved {req.system.name} on {'x'.join(map(str, req.grid.shape))} "
              f"({settings.scheme}/RK{settings.rk_order}, {vf.metadata['n_steps']} steps, "
              f"{vf.metadata['wall_time_s']:.1f} s)")
