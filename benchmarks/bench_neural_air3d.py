@@ -184,6 +184,10 @@ def main(argv=None) -> int:
     numbers = {"training_time_s": result.training_time, "steps": result.steps,
                "final_loss": result.final_loss, "grid_eval_time_s": eval_time,
                **scores(truth, approx), **throughput(nv, system)}
+    # The goals score the clamped value (NeuralValue's default, what a run reports);
+    # the network as is, for the record:
+    raw = neural.NeuralValue(result.model, project=False).on_grid(grid, [system.horizon]).final
+    numbers["unclamped"] = scores(truth, raw)
     curve_file = (args.model.parent if args.model else args.workdir) / "curve.jsonl"
     curve = [json.loads(line) for line in curve_file.read_text().splitlines()] \
         if curve_file.exists() else []
@@ -202,6 +206,8 @@ def main(argv=None) -> int:
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(report, indent=2, default=str) + "\n")
+    print("network as is (no min(V, l) clamp): " + ", ".join(
+        f"{k} {numbers['unclamped'][k]:.4g}" for k in ("mse", "volume_error_pct", "false_safe_pct")))
     met = all(numbers[k] <= v for k, v in GOALS.items())
     print("all goals met" if met else "some goals missed")
     return 0

@@ -34,7 +34,18 @@ class NeuralValue:
     threads : int, optional
         Intra-op CPU threads for each query (``None``: torch's setting). Small
         queries, as a rollout makes every time step, run best on one thread.
-
+    project : bool
+        Clamp :meth:`value` (and :meth:`on_grid`) like the grid solver clamps its
+        solution: ``min(V, l)`` for a BRT, ``max(min(V, l), g)`` for a BRAT (nothing
+        for a BRS). The exact value obeys these bounds (a state in the target is
+        unsafe whatever the time), so the clamp only ever moves V towards the truth;
+        the network does not obey them by construction (the exact form pins
+        ``V = l`` at ``tau = 0`` only). ``False`` gives the network's V as is.
+        :meth:`derivatives`, and so the controller, always use the network itself:
+        where the clamp binds, ``grad l`` says nothing about the game (on Air3D it
+        leaves the evader's turn undetermined) and the network's gradient does; with
+        ``grad l`` there, Air3D networks' controllers violated from 3-4x as many
+        states (reports/BENCHMARKS.md, "Final weight, clamp and controller").
     Notes
     -----
     States are arrays of shape ``(..., n)``; ``tau`` is a number or an array
@@ -45,9 +56,10 @@ class NeuralValue:
     """
 
     def __init__(self, model: ValueModel, batch_size: int = 65536,
-                 threads: int | None = None) -> None:
+                 threads: int | None = None, project: bool = True) -> None:
         self.model = model.eval()
         self.threads = threads
+        self.project = bool(project) and model.problem in ("brt", "brat")
         self.system = model.system
         self.batch_size = int(batch_size)
         self._fused = fused.supports(model)
@@ -86,6 +98,14 @@ class NeuralValue:
             tb = torch.tensor(taus[s:s + self.batch_size], dtype=self.dtype, device=self.device)
             yield s, xb, tb
 
+    def _projected(self, xb: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
+        """The clamp of ``project`` applied to the values ``v`` of one batch."""
+        xs = tuple(xb.unbind(-1))
+        v = torch.minimum(v, self.system.target(xs, torch))
+        if self.model.problem == "brat":
+            v = torch.maximum(v, self.system.obstacle(xs, torch))
+        return v
+
     # -- queries ----------------------------------------------------------------------
     def value(self, x, tau, outside: str = "nan") -> np.ndarray:
         """V at states ``x`` (..., n) and time-to-go ``tau``; shape ``x.shape[:-1]``."""
@@ -93,12 +113,18 @@ class NeuralValue:
         out = np.empty(flat.shape[0])
         with torch.no_grad(), torch_threads(self.threads):
             for s, xb, tb in self._chunks(flat, taus):
-                out[s:s + xb.shape[0]] = self.model(xb, tb).double().cpu().numpy()
+                vb = self.model(xb, tb)
+                if self.project:
+                    vb = self._projected(xb, vb)
+                out[s:s + xb.shape[0]] = vb.double().cpu().numpy()
         out[bad] = np.nan
         return out.reshape(lead)
 
     def derivatives(self, x, tau, outside: str = "clamp") -> tuple[np.ndarray, ...]:
-        """``(V, dV/dtau, grad_x V)`` with shapes lead, lead and ``(*lead, n)``."""
+        """The network's ``(V, dV/dtau, grad_x V)``, shapes lead, lead and ``(*lead, n)``.
+
+        Never clamped (see ``project``): these are the network's own derivatives.
+        """
         flat, taus, lead, bad = self._prepare(x, tau, outside)
         n = self.system.state_dim
         v, dt, dx = np.empty(flat.shape[0]), np.empty(flat.shape[0]), np.empty((flat.shape[0], n))

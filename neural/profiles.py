@@ -12,12 +12,13 @@ PROFILES: dict[str, TrainingConfig] = {
     # Tuned on Air3D with 2 CPU threads (reports/BENCHMARKS.md, "Neural solver"): a
     # 3 x 128 sine net, the exact form, 5k uniform points a step, 12k steps with the
     # curriculum over the first 70 % (to 1.1 T), Adam 1e-4 with a cosine decay over the
-    # last half, and negative residuals weighted 4x (2.5x once the curriculum is done):
-    # the weight removes the spurious BRT "tails" a symmetric loss leaves.
+    # last half, and negative residuals weighted 4x (1.5x once the curriculum is done):
+    # the weight removes the spurious BRT "tails" a symmetric loss leaves; the lighter
+    # final weight trades false-safe volume (and rollout violations) for false-unsafe.
     "quick": TrainingConfig(
         steps=12000, curriculum_fraction=0.7, time_margin=0.1, lr=1e-4, lr_schedule="cosine",
         lr_decay_fraction=0.5, lr_final_ratio=0.05, negative_weight=4.0,
-        negative_weight_until=0.7, negative_weight_final=2.5),
+        negative_weight_until=0.7, negative_weight_final=1.5),
     # The DeepReach paper (Sec. V-A): 3 hidden 512-wide layers in DeepReach's count
     # (4 sine layers), 65k points a step, 10k pretraining + 100k curriculum steps,
     # Adam at lr 1e-4 (the paper's text; the released code used 2e-5), the vanilla

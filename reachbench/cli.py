@@ -81,6 +81,11 @@ def _add_run(sub) -> None:
                    help="evaluate this trained model instead of training one")
     n.add_argument("--checkpoint-format", choices=("native", "deepreach"), default="native",
                    help="layout of --checkpoint. Default: %(default)r")
+    n.add_argument("--projection", choices=("auto", "on", "off"), default="auto",
+                   help="clamp the network's V like the grid's solution, min(V, l) for a BRT "
+                        "(max(min(V, l), g) for a BRAT), a bound the exact value obeys; auto: "
+                        "on for models trained here, off for --checkpoint-format deepreach "
+                        "(judged as DeepReach's code would use it). Default: %(default)r")
     n.add_argument("--neural-set", action="append", default=[], metavar="NAME=VALUE",
                    help="override a training setting of the profile (repeatable), e.g. --neural-set steps=5000")
     n.add_argument("--deepreach-angle-alpha", type=float, default=None, metavar="A",
@@ -204,7 +209,7 @@ def cmd_run(args) -> int:
         "cfl": args.cfl, "threads": args.threads, "problem": args.problem, "save": args.save,
         "profile": args.profile, "device": args.device, "seed": args.seed, "resume": args.resume,
         "checkpoint": str(args.checkpoint) if args.checkpoint else None,
-        "checkpoint_format": args.checkpoint_format,
+        "checkpoint_format": args.checkpoint_format, "projection": args.projection,
         "neural_overrides": _parse_overrides(args.neural_set, "--neural-set"),
         **{f"deepreach_{k}": getattr(args, f"deepreach_{k}")
            for k in ("angle_alpha", "value_scale", "value_offset", "tmin", "tmax", "form")},

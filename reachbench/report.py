@@ -238,7 +238,8 @@ def _setup(manifest, ev) -> list[Any]:
         rows.append(["neural", f"profile {opts.get('profile')}, seed {opts.get('seed')}"
                      + (f", overrides {opts.get('neural_overrides')}"
                         if opts.get("neural_overrides") else "")
-                     + (f", checkpoint {opts.get('checkpoint')}" if opts.get("checkpoint") else "")])
+                     + (f", checkpoint {opts.get('checkpoint')}" if opts.get("checkpoint") else "")
+                     + _projection(manifest.get("neural_solver") or {})])
     if settings:
         rows.append(["rollouts", f"{settings.get('sampling')} sampling, Euler dt "
                                  f"{settings.get('dt')}, disturbance {settings.get('disturbance')},"
@@ -249,6 +250,14 @@ def _setup(manifest, ev) -> list[Any]:
     if timings:
         rows.append(["wall time", ", ".join(f"{k} {float(v):.1f} s" for k, v in timings.items())])
     return [Heading("Setup"), Table(["", ""], rows)]
+
+
+def _projection(info: dict[str, Any]) -> str:
+    if "projection" not in info:
+        return ""
+    if info["projection"]:
+        return ", V clamped like the grid's (min(V, l); controller from the network's own gradient)"
+    return ", the network's V unclamped"
 
 
 def _rollout_section(lookup, solvers, ev) -> list[Any]:

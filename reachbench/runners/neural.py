@@ -208,10 +208,11 @@ def run(ctx) -> None:
         ctx.add_metric("neural", "final_loss", info["final_loss"], "")
         ctx.add_metric("neural", "training_steps", info["steps_done"], "count")
         ctx.add_metric("neural", "cache_hit", float(hit), "bool")
-    nv = NeuralValue(model, threads=opts.get("threads"))
+    nv = NeuralValue(model, threads=opts.get("threads"), project=_projection(opts))
     started = time.perf_counter()
     with torch_threads(opts.get("threads")):
-        vf = nv.on_grid(req.grid, req.times, {"solver": "neural", **_summary(model, info)})
+        vf = nv.on_grid(req.grid, req.times, {"solver": "neural", "projection": nv.project,
+                                                 **_summary(model, info)})
     eval_time = time.perf_counter() - started
     vf.save(folder / "value.npz")
     plot_value_slice(vf, ctx.system, folder / "slice.png", title="neural")
@@ -220,7 +221,20 @@ def run(ctx) -> None:
     ctx.add_metric("neural", "brt_volume_fraction", float((vf.final <= 0).mean()), "fraction")
     ctx.values["neural"] = vf
     ctx.models["neural"] = nv
-    ctx.manifest["neural_solver"] = {**_summary(model, info), "cache_hit": hit}
+    ctx.manifest["neural_solver"] = {**_summary(model, info), "cache_hit": hit,
+                                     "projection": nv.project}
+
+
+def _projection(opts) -> bool:
+    """``--projection``: auto clamps models trained here, not DeepReach's own files.
+
+    A DeepReach checkpoint is judged the way its own code would use it (raw V); the
+    clamp is part of this solver's output, documented in :class:`neural.NeuralValue`.
+    """
+    choice = opts.get("projection") or "auto"
+    if choice == "auto":
+        return opts.get("checkpoint_format") != "deepreach" or not opts.get("checkpoint")
+    return choice == "on"
 
 
 def _summary(model, info: dict[str, Any]) -> dict[str, Any]:

@@ -99,6 +99,18 @@ def test_a_deepreach_checkpoint_runs_through_the_same_evaluation(tmp_path):
     assert "training_time" not in _metrics(ctx)
     reloaded = neural.load_native(ctx.staging / "neural" / "model.pt", system)
     assert reloaded.spec.periodic_encoding == "scale" and reloaded.spec.time_scale == 1.0
+    assert ctx.manifest["neural_solver"]["projection"] is False  # judged as DeepReach uses it
+
+
+@pytest.mark.parametrize("options,expected", [
+    ({}, True),
+    ({"checkpoint": "m.pt", "checkpoint_format": "native"}, True),
+    ({"checkpoint": "m.pth", "checkpoint_format": "deepreach"}, False),
+    ({"checkpoint": "m.pth", "checkpoint_format": "deepreach", "projection": "on"}, True),
+    ({"projection": "off"}, False),
+])
+def test_projection_defaults_to_on_for_models_trained_here(options, expected):
+    assert runner._projection(options) is expected
 
 
 @pytest.mark.parametrize("args,message", [

@@ -170,3 +170,30 @@ def test_inference_queries_shapes_and_the_safety_controller(tmp_path):
     far = np.array([[5.0, 0.0, 0.0]])
     assert np.isnan(nv.value(far, 0.5)[0])
     assert nv.value(far, 0.5, outside="clamp")[0] == nv.value([[1.0, 0.0, 0.0]], 0.5)[0]
+
+
+@pytest.mark.parametrize("name", ["air3d", "reachavoid1d"])
+def test_projection_is_the_grid_clamp_of_the_value_only(name):
+    """project=True: V <- min(V, l) (BRAT: max(min(V, l), g)); derivatives stay the net's."""
+    system = make_system(name)
+    config = neural.TrainingConfig(width=16, depth=2)
+    model = neural.build_model(system, system.default_problem, config, seed=1).to(torch.float64)
+    with torch.no_grad():  # a large output makes the bounds bind on part of the domain
+        model.net.linears[-1].weight.mul_(10.0)
+    lo, hi = np.asarray(system.domain.lo), np.asarray(system.domain.hi)
+    x = np.random.default_rng(2).uniform(lo, hi, (4000, system.state_dim))
+    tau = 0.6 * system.horizon
+    raw, proj = neural.NeuralValue(model, project=False), neural.NeuralValue(model)
+    v_raw, v = raw.value(x, tau), proj.value(x, tau)
+    expected = np.minimum(v_raw, system.target(tuple(x.T), np))
+    if system.default_problem == "brat":
+        expected = np.maximum(expected, system.obstacle(tuple(x.T), np))
+    np.testing.assert_allclose(v, expected, rtol=0, atol=1e-12)
+    changed = v != v_raw
+    assert 0.05 < changed.mean() < 0.95, "the test needs active and inactive bounds"
+    # the controller's derivatives are the network's own, clamp or not
+    for a, b in zip(proj.derivatives(x, tau), raw.derivatives(x, tau)):
+        np.testing.assert_array_equal(a, b)
+    np.testing.assert_array_equal(proj.derivatives(x, tau)[0], v_raw)
+    brs = neural.build_model(system, "brs", config, seed=1)
+    assert not neural.NeuralValue(brs).project  # a BRS has no bound to clamp to
