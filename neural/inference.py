@@ -44,7 +44,7 @@ class NeuralValue:
         :meth:`derivatives`, and so the controller, always use the network itself:
         where the clamp binds, ``grad l`` says nothing about the game (on Air3D it
         leaves the evader's turn undetermined) and the network's gradient does; with
-        ``grad l`` there, Air3D networks' controllers violated from 3-4x as many
+        ``grad l`` there, Air3D networks' controllers violated from 2-2.7x as many
         states (reports/BENCHMARKS.md, "Final weight, clamp and controller").
     Notes
     -----
