@@ -1,13 +1,22 @@
-"""Where a model runs: the torch device and the number of CPU threads."""
+"""Where a model runs: the torch device, the number of CPU threads, the allocator."""
 
 from __future__ import annotations
 
 import contextlib
+import ctypes
+import logging
+import os
+import sys
 from collections.abc import Iterator
 
 import torch
 
 from reachbench.errors import UsageError
+
+log = logging.getLogger(__name__)
+
+_M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3  # glibc's mallopt parameters
+_allocator_tuned = False
 
 
 def resolve_device(device: str) -> torch.device:
@@ -36,3 +45,36 @@ def torch_threads(threads: int | None) -> Iterator[None]:
         yield
     finally:
         torch.set_num_threads(before)
+
+
+def keep_freed_memory(mmap_threshold: int = 64 << 20, trim_threshold: int = 256 << 20) -> bool:
+    """Let glibc's malloc reuse freed CPU tensor memory instead of unmapping it.
+
+    A training step allocates and frees dozens of tensors of a few megabytes (5,000
+    points x 128 features). glibc serves blocks above its mmap threshold with fresh
+    pages and unmaps them on free, so the kernel maps and zeroes them again every step:
+    on the Air3D ``quick`` profile two thirds of the CPU time went to the kernel (28 s
+    of system time in a 40 s run). With blocks up to ``mmap_threshold`` kept in the
+    heap (and ``trim_threshold`` bytes of free heap kept mapped) the same 800 steps
+    took 13.1 s instead of 19.9 s, with identical losses (reports/BENCHMARKS.md).
+
+    Applied once per process, on Linux with glibc only, and not when the user set
+    ``MALLOC_MMAP_THRESHOLD_`` or ``MALLOC_TRIM_THRESHOLD_`` (their choice wins) or
+    ``REACHBENCH_KEEP_FREED_MEMORY=0``. Returns whether the thresholds are set.
+    """
+    global _allocator_tuned
+    if _allocator_tuned:
+        return True
+    if (not sys.platform.startswith("linux") or os.environ.get("REACHBENCH_KEEP_FREED_MEMORY") == "0"
+            or any(k in os.environ for k in ("MALLOC_MMAP_THRESHOLD_", "MALLOC_TRIM_THRESHOLD_"))):
+        return False
+    try:
+        mallopt = ctypes.CDLL("libc.so.6").mallopt
+    except (OSError, AttributeError):  # not glibc (musl, ...): leave the allocator alone
+        return False
+    ok = (mallopt(_M_MMAP_THRESHOLD, int(mmap_threshold)) == 1
+          and mallopt(_M_TRIM_THRESHOLD, int(trim_threshold)) == 1)
+    _allocator_tuned = ok
+    log.debug("glibc malloc: mmap threshold %d, trim threshold %d (%s)", mmap_threshold,
+              trim_threshold, "set" if ok else "refused")
+    return ok

@@ -17,7 +17,7 @@ from reachbench.value import ValueFunction
 
 from . import fused
 from .forms import ValueModel, value_and_derivatives
-from .device import torch_threads
+from .device import keep_freed_memory, torch_threads
 
 OUTSIDE = ("nan", "clamp", "extrapolate")
 
@@ -60,6 +60,7 @@ class NeuralValue:
         self.model = model.eval()
         self.threads = threads
         self.project = bool(project) and model.problem in ("brt", "brat")
+        keep_freed_memory()  # rollouts query small batches hundreds of times
         self.system = model.system
         self.batch_size = int(batch_size)
         self._fused = fused.supports(model)

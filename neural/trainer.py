@@ -35,7 +35,7 @@ from reachbench.io import atomic_open
 from . import fused
 from .checkpoint import CHECKPOINT, CONFIG, LOG, load_checkpoint, save_checkpoint, save_model
 from .config import TrainingConfig
-from .device import resolve_device, torch_threads
+from .device import keep_freed_memory, resolve_device, torch_threads
 from .forms import ModelSpec, ValueModel, value_and_derivatives
 from .losses import hji_residual, training_loss
 from .sampling import Sampler
@@ -127,6 +127,7 @@ def train(system, config: TrainingConfig, workdir: str | os.PathLike, *, problem
     dev = resolve_device(device)
     workdir = Path(workdir)
     workdir.mkdir(parents=True, exist_ok=True)
+    keep_freed_memory()  # a third less wall time on a CPU; numerics unchanged
     with torch_threads(threads):
         return _Run(system, problem, config, workdir, seed, dev, metadata or {}).execute(
             resume, progress, on_step)

@@ -179,3 +179,21 @@ def test_profiles_describe_what_the_issue_asks_for():
     assert (paper.pretrain_steps, paper.steps, paper.form) == (10000, 100000, "vanilla")
     assert neural.PROFILES["quick"].form == "exact"
     assert neural.PROFILES["ci"].total_steps <= 500
+
+
+def test_keep_freed_memory_is_applied_once_and_yields_to_the_users_settings(monkeypatch):
+    import sys
+
+    from neural import device
+
+    monkeypatch.setattr(device, "_allocator_tuned", False)
+    monkeypatch.setenv("MALLOC_MMAP_THRESHOLD_", "131072")
+    assert device.keep_freed_memory() is False  # the user's own malloc settings win
+    monkeypatch.delenv("MALLOC_MMAP_THRESHOLD_")
+    monkeypatch.setenv("REACHBENCH_KEEP_FREED_MEMORY", "0")
+    assert device.keep_freed_memory() is False
+    monkeypatch.delenv("REACHBENCH_KEEP_FREED_MEMORY")
+    expected = sys.platform.startswith("linux")  # glibc on Linux CI and dev machines
+    assert device.keep_freed_memory() is expected
+    assert device._allocator_tuned is expected
+    assert device.keep_freed_memory() is expected  # idempotent
