@@ -54,10 +54,10 @@ def keep_freed_memory(mmap_threshold: int = 64 << 20, trim_threshold: int = 256 
     points x 128 features). glibc serves blocks above its mmap threshold with fresh
     pages and unmaps them on free, so the kernel maps and zeroes them again every step:
     in a short Air3D ``quick`` training the kernel took 28 s of CPU time in a 40 s
-    run. With blocks up to ``mmap_threshold`` kept in
-    the heap (and ``trim_threshold`` bytes of free heap kept mapped) a step takes
-    22.0 instead of 31.9 ms on two threads, with identical losses
-    (``benchmarks/bench_neural_step.py``, reports/BENCHMARKS.md).
+    run. With blocks up to ``mmap_threshold`` kept in the heap (and ``trim_threshold``
+    bytes of free heap kept mapped) a step takes 22.0 instead of 31.9 ms on two
+    threads, with identical losses (``benchmarks/bench_neural_step.py``,
+    reports/BENCHMARKS.md).
 
     Applied once per process, on Linux with glibc only, and not when the user set
     ``MALLOC_MMAP_THRESHOLD_`` or ``MALLOC_TRIM_THRESHOLD_`` (their choice wins) or

@@ -46,6 +46,7 @@ class NeuralValue:
         leaves the evader's turn undetermined) and the network's gradient does; with
         ``grad l`` there, Air3D networks' controllers violated from 2-2.7x as many
         states (reports/BENCHMARKS.md, "Final weight, clamp and controller").
+
     Notes
     -----
     States are arrays of shape ``(..., n)``; ``tau`` is a number or an array
