@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Mapping
 
 from reachbench.core.errors import UsageError
@@ -35,8 +36,19 @@ PROFILES: dict[str, TrainingConfig] = {
 }
 
 
-def resolve(profile: str, overrides: Mapping[str, str] | None = None) -> TrainingConfig:
+#: Per-system refinements of a profile, ``(profile, system name) -> settings``: a
+#: profile tuned on Air3D is a poor fit for a 9-D game. Each entry is measured (the
+#: benchmark that chose it is named beside it); a profile without an entry for a
+#: system is used as it is.
+SYSTEM_PROFILES: dict[tuple[str, str], dict] = {}
+
+
+def resolve(profile: str, overrides: Mapping[str, str] | None = None,
+            system: str | None = None) -> TrainingConfig:
     """The configuration of ``profile`` with ``--neural-set`` overrides applied.
+
+    ``system`` (a registered system's name) applies that system's refinement of the
+    profile (:data:`SYSTEM_PROFILES`) before the overrides.
 
     Raises
     ------
@@ -45,4 +57,8 @@ def resolve(profile: str, overrides: Mapping[str, str] | None = None) -> Trainin
     """
     if profile not in PROFILES:
         raise UsageError(f"--profile {profile!r}: choose from {', '.join(PROFILES)}")
-    return PROFILES[profile].replace(dict(overrides or {}))
+    base = PROFILES[profile]
+    refinement = SYSTEM_PROFILES.get((profile, system or ""))
+    if refinement:
+        base = dataclasses.replace(base, **refinement)
+    return base.replace(dict(overrides or {}))

@@ -39,11 +39,12 @@ def _problem(request) -> str:
     return problem
 
 
-def training_config(options):
+def training_config(options, system=None):
     """The profile named in ``options`` with its ``--neural-set`` overrides applied."""
     from neural import resolve_profile
 
-    return resolve_profile(options.get("profile") or "quick", options.get("neural_overrides") or {})
+    return resolve_profile(options.get("profile") or "quick", options.get("neural_overrides") or {},
+                           system=getattr(system, "name", None))
 
 
 def deepreach_normalisation(options):
@@ -69,7 +70,7 @@ def validate_options(request) -> None:
 
     opts = request.options
     _problem(request)
-    config = training_config(opts)
+    config = training_config(opts, request.system)
     resolve_device(opts.get("device") or "cpu")
     threads = opts.get("threads")
     if threads is not None and int(threads) < 1:
@@ -257,7 +258,7 @@ def run(ctx) -> None:
                  f"({model.spec.depth}x{model.spec.width} {model.spec.form})")
         hit = None
     else:
-        config = training_config(opts)
+        config = training_config(opts, req.system)
         heavy = config.total_steps * config.points * config.width >= 1e11
         if heavy and str(opts.get("device") or "cpu") == "cpu":
             log.warning("this training (%d steps of %d points, %dx%d) is meant for a GPU; "
