@@ -91,3 +91,20 @@ class ProjectedValue:
     def gradient(self, x: np.ndarray, tau: float, outside: str = "clamp") -> np.ndarray:
         p_low = self.low.gradient(self.projection.map_states(x), tau, outside=outside)
         return np.einsum("nk,nkj->nj", p_low, self.projection.jacobian(x))
+
+    def extrapolated(self, x: np.ndarray) -> np.ndarray:
+        """States whose image leaves the low grid's box along a non-periodic axis.
+
+        There the low value rests on extrapolated nodes: rollouts treat a verdict
+        reached at such a state as unverified (:mod:`reachbench.evaluation.outcomes`).
+        """
+        x = np.asarray(x, dtype=np.float64)
+        out = np.zeros(x.shape[0], dtype=bool)
+        grid = getattr(self.low, "grid", None)
+        if grid is None:
+            return out
+        y = self.projection.map_states(x)
+        for k, per in enumerate(grid.periodic):
+            if not per:
+                out |= (y[:, k] < grid.lo[k]) | (y[:, k] > grid.hi[k])
+        return out

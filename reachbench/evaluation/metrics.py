@@ -184,6 +184,16 @@ METRICS: Mapping[str, MetricInfo] = {
     "reference_volume_uncertainty_pct": MetricInfo(
         "%", "lower", "volume whose sign the reference cannot certify (|V| <= its error)"),
     "reference_order": MetricInfo("", "info", "convergence order used for the estimate"),
+    # against a bound reference (evaluation.bound_scoring)
+    "bound_certain_error_pct": MetricInfo(
+        "%", "lower", "states a bound proves the solver wrong on (beyond its error bar)"),
+    "bound_certain_error_ucb95_pct": MetricInfo(
+        "%", "lower", "two-sided 95 % Clopper-Pearson upper end of the certain-error share"),
+    "bound_certain_error_of_set_pct": MetricInfo(
+        "%", "lower", "certain errors as a share of the inner bound's set / the solver's set"),
+    "bound_set_pct": MetricInfo("%", "equal", "volume where the bound decides (beyond its bar)"),
+    "reference_error_bar": MetricInfo(
+        "", "info", "a bound's own error bar: its members' largest error near the zero level"),
     # written by the grid runner
     "solve_time": MetricInfo("s", "info", "grid solve wall time (0 work on a cache hit)"),
     "cache_hit": MetricInfo("bool", "info", "the ground truth came from the cache"),

@@ -56,8 +56,13 @@ def evaluate_run(ctx) -> None:
     for name, vf in ctx.values.items():
         ctx.add_metric(name, "brt_volume_pct", 100.0 * float(np.mean(vf.at(horizon) <= 0)), "%",
                        tau=horizon)
+    plan = ctx.request.reference_plan
+    low_keys = [k for k in ctx.low_values if k == reference or k.startswith(f"{reference}/")]
     if ref_model is None:
         ctx.note("evaluation: no reference in this run; value and BRT errors skipped")
+    elif plan is not None and plan.kind == "bounds":
+        _score_bound(ctx, reference, ref_model, others, evaluation_set, times, low_keys,
+                     settings.band_width)
     elif evaluation_set.kind == "nodes":
         for name in others:
             score_values(ctx, name, ctx.values[name], ref, times, settings.band_width)
@@ -66,8 +71,11 @@ def evaluate_run(ctx) -> None:
         for name in others:
             score_samples(ctx, name, ctx.models[name], ref_model, states, times,
                           settings.band_width)
-    if reference in ctx.reference_checks:
-        info["below_resolution"] = _reference_error(ctx, reference, times, settings.band_width)
+    checked = [k for k in dict.fromkeys([reference] + low_keys)
+               if reference and k in ctx.reference_checks]
+    if checked:
+        info["below_resolution"] = [f for k in checked
+                                    for f in _reference_error(ctx, k, times, settings.band_width)]
     reason = rollouts_supported(ctx.system, ctx.request.options)
     if not settings.rollouts:
         ctx.note("evaluation: rollouts switched off")
@@ -92,6 +100,24 @@ def _disturbances(choice: str, is_reference: bool, have_reference: bool) -> list
     if choice == "own" and is_reference:
         return ["reference"]  # the reference's own field is the reference
     return [choice]
+
+
+def _score_bound(ctx, reference, bound_model, others, evaluation_set, times, keys,
+                 band_width) -> None:
+    """Certain-error metrics against a bound, beyond the bound's own error bar."""
+    from reachbench.evaluation.bound_scoring import error_bar, score_bound
+
+    bars = {}
+    for tau in times:
+        bars[tau], how = error_bar(ctx, keys, tau, band_width)
+        ctx.add_metric(reference, "reference_error_bar", bars[tau], "", tau=tau,
+                       details=canonical_json({"how": how, "members": list(keys)}))
+    if not bars[max(times)] > 0:
+        ctx.note(f"evaluation: {how}")
+    states = evaluation_set.states(ctx.system)
+    for name in others:
+        score_bound(ctx, name, ctx.models[name], bound_model, states, times,
+                    bound_model.side, bars)
 
 
 def _eval_times(settings: EvaluationSettings, saved) -> tuple[float, ...]:

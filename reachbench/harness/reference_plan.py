@@ -19,8 +19,12 @@ CLAIMS = {
                    "of the game onto a lower-dimensional one",
                    "differences smaller than the low grid's own error; states whose image "
                    "leaves the low grid's box rest on extrapolated values"),
-    "bounds": ("one-sided, certain errors: states the bound proves unsafe that the solver "
-               "marks safe", "anything about states the bound leaves undecided"),
+    "bounds": ("one-sided, certain errors beyond the bound's own error bar: for an inner "
+               "bound, states it proves inside the set that the solver marks outside "
+               "(certainly false-safe); for an outer bound, states it proves outside that "
+               "the solver marks inside (certainly false-feasible)",
+               "errors on the bound's other side, states it leaves undecided, and any "
+               "error within its error bar"),
 }
 SUFFIX = "-projection"
 DEFAULT_REFERENCE_GRID = 101
@@ -34,6 +38,7 @@ class ReferencePlan:
     kind: str
     solver: str | None = None  # exact: the run's solver that provides it
     projection: str | None = None  # projection: the system's projection name
+    bound: str | None = None  # bounds: the system's bound name
 
     def to_dict(self) -> dict:
         proves, cannot = CLAIMS[self.kind]
@@ -42,7 +47,8 @@ class ReferencePlan:
 
 def choices(system, solvers) -> list[str]:
     """Every valid ``--reference`` for this system and these solvers."""
-    return list(solvers) + [name + SUFFIX for name in system.projections()]
+    return (list(solvers) + [name + SUFFIX for name in system.projections()]
+            + list(system.bounds()))
 
 
 def default(system, solvers) -> str | None:
@@ -70,6 +76,8 @@ def plan(system, solvers, name: str | None) -> ReferencePlan | None:
         return ReferencePlan(name, "exact", solver=name)
     if name.endswith(SUFFIX) and name[: -len(SUFFIX)] in system.projections():
         return ReferencePlan(name, "projection", projection=name[: -len(SUFFIX)])
+    if name in system.bounds():
+        return ReferencePlan(name, "bounds", bound=name)
     valid = ", ".join(choices(system, solvers) + ["none"])
-    raise UsageError(f"--reference {name!r}: not a solver of this run nor a projection of "
-                     f"{system.name}; choose from: {valid}")
+    raise UsageError(f"--reference {name!r}: not a solver of this run, a projection or a "
+                     f"bound of {system.name}; choose from: {valid}")

@@ -27,56 +27,101 @@ from reachbench.core.grid import Grid
 from reachbench.harness.reference_plan import DEFAULT_REFERENCE_GRID, ReferencePlan
 
 
-def low_spec(spec, ref: ReferencePlan):
-    """The run specification of the projection's low system (for the grid runner)."""
-    low = spec.system.projections()[ref.projection].system
+def low_spec(spec, low):
+    """The run specification of a low system ``low`` (a projection's or a bound member's),
+    for the grid runner.
+
+    Its grid: ``--reference-grid`` nodes per axis; else the low system's own
+    ``reference_grid_shape``; else the run's grid size when it has one size on every
+    axis; else :data:`DEFAULT_REFERENCE_GRID`.
+    """
     n = spec.options.get("reference_grid")
     if n is None:
         shape = set(spec.grid.shape)
-        n = shape.pop() if len(shape) == 1 else DEFAULT_REFERENCE_GRID
-    return dataclasses.replace(spec, system=low, grid=Grid.for_system(low, int(n)),
+        own = getattr(low, "reference_grid_shape", None)
+        n = own if own is not None else (shape.pop() if len(shape) == 1
+                                         else DEFAULT_REFERENCE_GRID)
+    return dataclasses.replace(spec, system=low, grid=Grid.for_system(low, n),
                                solvers=("grid",))
 
 
+def low_systems(spec, ref: ReferencePlan) -> list[tuple[str, object]]:
+    """``(key, projection)`` per low value the reference needs; ``key`` names its solve."""
+    if ref is None:
+        return []
+    if ref.kind == "projection":
+        return [(ref.name, spec.system.projections()[ref.projection])]
+    if ref.kind == "bounds":
+        bound = spec.system.bounds()[ref.bound]
+        return [(f"{ref.name}/{m.name}", m) for m in bound.members]
+    return []
+
+
 def validate(spec) -> None:
-    """A projection's low solve passes the grid runner's checks (memory, steps)."""
+    """A projection's or bound's low solves pass the grid runner's checks (memory, steps)."""
     from reachbench.harness.runners import grid as grid_runner
 
-    ref = spec.reference_plan
     n = spec.options.get("reference_grid")
     if n is not None and not (isinstance(n, int) and n >= 3):
         raise UsageError(f"--reference-grid {n!r}: use at least 3 nodes per axis")
-    if ref is not None and ref.kind == "projection":
-        grid_runner.validate_options(low_spec(spec, ref))
+    for _, member in low_systems(spec, spec.reference_plan):
+        grid_runner.validate_options(low_spec(spec, member.system))
 
 
 def build(ctx) -> None:
-    """Solve (or reuse) a projection reference and register it as a model of the run."""
+    """Solve (or reuse) a projection's or bound's low systems; register the reference as a
+    model of the run (``ctx.models[name]``) and its low solves in ``ctx.low_values``."""
+    from reachbench.core.bounds import BoundValue
     from reachbench.core.projection import ProjectedValue
     from reachbench.harness.context import SolverRecord
-    from reachbench.harness.runners import grid as grid_runner
 
     ref = ctx.request.reference_plan
-    if ref is None or ref.kind != "projection":
+    members = low_systems(ctx.request, ref)
+    if not members:
         return
-    spec = low_spec(ctx.request, ref)
-    projection = ctx.system.projections()[ref.projection]
+    projected, solves = [], []
+    for key, member in members:
+        vf, info = _solve_low(ctx, key, member)
+        projected.append(ProjectedValue(vf, member))
+        solves.append(info)
+    if ref.kind == "projection":
+        ctx.models[ref.name] = projected[0]
+        params = dict(solves[0]["parameters"])
+        cache_key = solves[0]["cache_key"]
+        described = members[0][1].description
+    else:
+        bound = ctx.system.bounds()[ref.bound]
+        ctx.models[ref.name] = BoundValue(projected, bound.side,
+                                          names=[m.name for m in bound.members])
+        params = {"side": bound.side,
+                  "members": {m.name: s["parameters"] for m, s in zip(bound.members, solves)}}
+        cache_key = None
+        described = f"the {bound.side} bound {bound.description}"
+    ctx.record(SolverRecord(ref.name, trained=False, parameters=params, cache_key=cache_key))
+    ctx.manifest["reference"] = {**ref.to_dict(), "low_solves": solves,
+                                 "description": described}
+
+
+def _solve_low(ctx, key: str, member):
+    """Solve one low system (cached), check it when asked, note it; ``(vf, info)``."""
+    from reachbench.harness.runners import grid as grid_runner
+
+    spec = low_spec(ctx.request, member.system)
     settings = grid_runner.settings_from_options(spec.options)
     problem = spec.options.get("problem") or spec.system.default_problem
-    vf, key, hit = grid_runner.cached_solve(ctx.store, spec.system, spec.grid, spec.times,
-                                            settings, problem, use_cache=spec.use_cache,
-                                            progress=spec.progress)
-    ctx.models[ref.name] = ProjectedValue(vf, projection)
-    ctx.low_values[ref.name] = vf
+    vf, cache_key, hit = grid_runner.cached_solve(ctx.store, spec.system, spec.grid,
+                                                  spec.times, settings, problem,
+                                                  use_cache=spec.use_cache,
+                                                  progress=spec.progress)
+    ctx.low_values[key] = vf
     if grid_runner.reference_check(spec.options):
-        grid_runner.check_reference(ctx, ref.name, spec)
+        grid_runner.check_reference(ctx, key, spec)
     shape = "x".join(map(str, spec.grid.shape))
-    ctx.note(f"reference: {ref.name}, {spec.system.name} on {shape} "
-             f"({'reused from the cache' if hit else 'solved'}), through {projection.description}")
+    ctx.note(f"reference: {key}, {spec.system.name} on {shape} "
+             f"({'reused from the cache' if hit else 'solved'}), through {member.description}")
     params = {**settings.to_dict(), "system": spec.system.name,
               "parameters": spec.system.parameters(), "grid": list(spec.grid.shape),
               "problem": problem}
     params.pop("threads", None)
-    ctx.record(SolverRecord(ref.name, trained=False, parameters=params, cache_key=key))
-    ctx.manifest["reference"] = {**ref.to_dict(), "low_system": spec.system.name,
-                                 "low_grid": spec.grid.to_dict(), "cache_hit": hit}
+    return vf, {"key": key, "parameters": params, "cache_key": cache_key, "cache_hit": hit,
+                "low_system": spec.system.name, "low_grid": spec.grid.to_dict()}

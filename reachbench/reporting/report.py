@@ -28,6 +28,8 @@ log = logging.getLogger(__name__)
 VALUE_METRICS = ("mse", "mae", "max_error", "band_mse", "band_mae", "band_max_error")
 BRT_METRICS = ("volume_error_pct", "false_safe_pct", "false_unsafe_pct", "iou",
                "volume_difference_pct")
+BOUND_METRICS = ("bound_certain_error_pct", "bound_certain_error_ucb95_pct",
+                 "bound_certain_error_of_set_pct", "bound_set_pct")
 ROLLOUT_METRICS = (
     ("rollout_marked_safe", "marked safe"), ("rollout_violations", "violations"),
     ("rollout_start_in_target", "of which at t=0"), ("rollout_violation_rate_pct", "rate %"), ("rollout_violation_ucb_pct", "95 % UCB %"),
@@ -46,6 +48,11 @@ DEFINITIONS = [
     "BRT volume error = false-safe + false-unsafe (the DeepReach paper's definition). "
     "IoU = |both BRTs| / |either BRT|.",
     "Band metrics use the nodes with |V_ref| <= band width around the reference BRT boundary.",
+    "Against a bound B (a bound reference): certain errors are states beyond the bound's "
+    "error bar e that the solver gets wrong -- inner bound: B < -e but marked safe; outer "
+    "bound: B > e but marked inside (V <= 0) -- as a share of the domain and of the "
+    "inner bound's set {B < -e} or of the solver's set {V <= 0}. e is the largest "
+    "estimated error of a member grid near its zero level.",
     "Rollouts: forward Euler with step dt, inputs held over each step; the control comes from "
     "the solver's own gradient at time-to-go T - t, the worst-case disturbance from the "
     "reference value function ([reference]) or from the solver's own ([own]). A violation is "
@@ -149,6 +156,8 @@ def build_report(frame, manifest: Mapping[str, Any], folder: Path) -> Report:
     lookup = _lookup(frame)
     solvers = _solvers(frame)
     ref = ev.get("reference")
+    members = [s for s in solvers if ref and s.startswith(f"{ref}/")]  # a bound's low solves
+    solvers = [s for s in solvers if s not in members]
     others = [s for s in solvers if s != ref]
     rep.blocks += _headline(lookup, solvers, ref, [tau_text(t) for t in ev.get("times", [])])
     rep.blocks += _setup(manifest, ev)
@@ -157,7 +166,7 @@ def build_report(frame, manifest: Mapping[str, Any], folder: Path) -> Report:
         rep.blocks.append(Heading(f"Accuracy against the {ref} reference"))
         headers = ["metric"] + [f"{s} @ tau={t}" for s in others for t in taus]
         rows = []
-        for metric in VALUE_METRICS + BRT_METRICS:
+        for metric in VALUE_METRICS + BRT_METRICS + BOUND_METRICS:
             cells = [lookup.get((s, metric, t, "")) for s in others for t in taus]
             if any(c is not None for c in cells):
                 unit = " %" if metric.endswith("_pct") else ""
@@ -165,7 +174,8 @@ def build_report(frame, manifest: Mapping[str, Any], folder: Path) -> Report:
         rep.blocks.append(Table(headers, rows))
         vols = [[s, fmt(lookup.get((s, "brt_volume_pct", taus[-1], "")))] for s in solvers]
         rep.blocks.append(Table(["solver", f"BRT volume % @ tau={taus[-1]}"], vols))
-        rep.blocks += _reference_error(lookup, ref, taus, ev.get("below_resolution"))
+        for key in members or [ref]:  # a bound's members carry its error bars
+            rep.blocks += _reference_error(lookup, key, taus, ev.get("below_resolution"))
     rep.blocks += _rollout_section(lookup, solvers, ev)
     listed = ev.get("figures") or [  # a folder from before figures were listed: take them all
         {"path": f"figures/{p.name}", "caption": p.stem.replace("_", " ")}
@@ -189,6 +199,7 @@ def build_report(frame, manifest: Mapping[str, Any], folder: Path) -> Report:
 def _headline(lookup, solvers, ref, taus) -> list[Any]:
     """One line per solver: accuracy at tau = T and the verdict of its rollouts."""
     t = taus[-1] if taus else ""
+    bound = any(m == "bound_certain_error_pct" for (_, m, _, _) in lookup)
     rows = []
     for s in solvers:
         get = lambda m, tau="", d="reference": lookup.get((s, m, tau, d))  # noqa: E731
@@ -196,8 +207,11 @@ def _headline(lookup, solvers, ref, taus) -> list[Any]:
         delta, ok = get("delta_level"), get("delta_verified")
         rows.append([
             s + (" (reference)" if s == ref else ""),
-            fmt(get("mse", t, "")), fmt(get("volume_error_pct", t, "")),
-            fmt(get("false_safe_pct", t, "")), fmt(get("iou", t, "")),
+            *([f"{fmt(get('bound_certain_error_pct', t, ''))} "
+               f"({fmt(get('bound_certain_error_ucb95_pct', t, ''))})"
+               if get("bound_certain_error_pct", t, "") is not None else ""] if bound else
+              [fmt(get("mse", t, "")), fmt(get("volume_error_pct", t, "")),
+               fmt(get("false_safe_pct", t, "")), fmt(get("iou", t, ""))]),
             f"{fmt(k)} / {fmt(n)}" if n is not None else "",
             f"{fmt(get('rollout_violation_rate_pct'))} ({fmt(get('rollout_violation_ucb_pct'))})"
             if n is not None else "",
@@ -209,7 +223,8 @@ def _headline(lookup, solvers, ref, taus) -> list[Any]:
     if not rows:
         return []
     return [Heading("Summary"), Table(
-        ["solver", f"MSE @ tau={t}", "BRT volume error %", "false-safe %", "IoU",
+        ["solver", *([f"certain errors % @ tau={t} (95 % UCB)"] if bound else
+                     [f"MSE @ tau={t}", "BRT volume error %", "false-safe %", "IoU"]),
          "violations / marked safe", "violation rate % (95 % UCB)", "conservatism %",
          "delta", "recovered safe volume %"], rows,
         caption="Accuracy against the reference at tau = T; rollouts against the reference's "

@@ -107,6 +107,26 @@ class Integrator2D(_Integrator):
     description: ClassVar[str] = "2-D integrator x' = u + d with box inputs, disk target (closed form)"
     axis_names: ClassVar[tuple[str, ...]] = ("x1", "x2")
 
+    def bounds(self) -> dict:
+        """``slabs``: an outer bound from the two 1-D problems of reaching ``|x_i| <= r``.
+
+        The disk lies inside each slab ``|x_i| <= radius`` and a reachable set only grows
+        with its target, so the disk's set (reach or avoid-BRT) lies inside each slab's;
+        with box inputs the axes are decoupled and the slab problem on axis ``i`` *is*
+        :class:`Integrator1D` on ``x_i``. A certain bound with a closed form: the
+        square ``max_i |x_i| <= r + c tau`` around the disk's set.
+        """
+        from reachbench.core.bounds import Bound
+        from reachbench.core.projection import Projection
+
+        low = Integrator1D(u_max=self.u_max, d_max=self.d_max, radius=self.radius,
+                           extent=self.extent, mode=self.mode, horizon=self.horizon)
+        members = tuple(
+            Projection(f"x{i + 1}", low, (lambda x, xp, i=i: (x[i],)), f"x -> x{i + 1}")
+            for i in range(2))
+        return {"slabs": Bound("slabs", "outer", members,
+                               "from the slabs |x_i| <= r that contain the disk target")}
+
 
 @dataclass(frozen=True)
 class Advection2D(ControlAffineSystem):

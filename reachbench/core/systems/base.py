@@ -143,6 +143,15 @@ class AbstractSystem(abc.ABC):
         (:class:`reachbench.core.projection.Projection`); none by default."""
         return {}
 
+    def bounds(self) -> dict[str, Any]:
+        """Certain one-sided bounds from lower-dimensional systems, by name
+        (:class:`reachbench.core.bounds.Bound`); none by default."""
+        return {}
+
+    #: The grid a *low* system is solved on when it serves as a projection or bound
+    #: member and ``--reference-grid`` is not given (``None``: 101 nodes per axis).
+    reference_grid_shape: ClassVar[tuple[int, ...] | None] = None
+
     @property
     def has_obstacle(self) -> bool:
         return type(self).obstacle is not AbstractSystem.obstacle
