@@ -10,10 +10,13 @@ from reachbench.core.systems.air3d import Air3D
 from reachbench.core.systems.analytic import Advection2D, Integrator1D, Integrator2D, ReachAvoid1D
 from reachbench.core.systems.base import AbstractSystem, Box, ControlAffineSystem, param
 from reachbench.core.systems.collision6d import Collision6D
+from reachbench.core.systems.collision9d import Collision9D
+from reachbench.core.systems.cooperative import Cooperative3D
 
 SYSTEMS: dict[str, type[AbstractSystem]] = {
     cls.name: cls
-    for cls in (Air3D, Collision6D, Integrator1D, Integrator2D, Advection2D, ReachAvoid1D)
+    for cls in (Air3D, Collision6D, Collision9D, Cooperative3D, Integrator1D, Integrator2D,
+                Advection2D, ReachAvoid1D)
 }
 
 
@@ -71,6 +74,8 @@ __all__ = [
     "Air3D",
     "Box",
     "Collision6D",
+    "Collision9D",
+    "Cooperative3D",
     "ControlAffineSystem",
     "Integrator1D",
     "Integrator2D",

@@ -1,0 +1,169 @@
+"""Two evaders and one pursuer, Dubins each: the 9-D 2E1P game (DeepReach Sec. V-C).
+
+No grid can solve the joint game, but each *pair* of vehicles is a 3-D game in
+relative coordinates, and a pair that cannot escape each other collides whatever the
+third vehicle does. The union (min) of the three pairwise values is therefore an
+**inner bound** of the 9-D BRT (:meth:`Collision9D.bounds`): its BRT lies inside the
+true one, and the difference is the "three-way interaction" region of the paper's
+Fig. 3.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import ClassVar
+
+from reachbench.core.systems.air3d import Air3D
+from reachbench.core.systems.base import Box, param
+from reachbench.core.systems.cooperative import Cooperative3D
+from reachbench.core.systems.dubins import DubinsGame
+
+#: Offsets of each vehicle's (x, y, heading) in the joint state.
+EVADER_1, EVADER_2, PURSUER = 0, 3, 6
+
+#: The slice of DeepReach's validation script (2E1P_valfunc_and_BRT.py), over the
+#: pursuer's position: evader 1 at (-0.4, 0) heading 0, evader 2 at (0.43, 0.33) heading
+#: -2.44, the pursuer heading -2.54.
+VALIDATION_SLICE = {0: -0.4, 1: 0.0, 2: 0.0, 3: 0.43, 4: 0.33, 5: -2.44, 8: -2.54}
+
+
+def _wrap(angle):
+    return (angle + math.pi) % (2 * math.pi) - math.pi
+
+
+def frame_state(x, viewer: int, other: int, xp):
+    """Vehicle ``other``'s position and heading in vehicle ``viewer``'s frame.
+
+    ``viewer`` and ``other`` are offsets (:data:`EVADER_1`, ...); the heading difference
+    is wrapped to ``[-pi, pi)``, the periodic axis of the 3-D games.
+    """
+    dx, dy = x[other] - x[viewer], x[other + 1] - x[viewer + 1]
+    c, s = xp.cos(x[viewer + 2]), xp.sin(x[viewer + 2])
+    return (c * dx + s * dy, -s * dx + c * dy, _wrap(x[other + 2] - x[viewer + 2]))
+
+
+@dataclass(frozen=True)
+class Collision9D(DubinsGame):
+    """State: evader 1 ``(x1, x2, x3)``, evader 2 ``(x4, x5, x6)``, pursuer ``(x7, x8, x9)``
+    (position and heading each, the paper's order).
+
+    Controls: both evaders' turn rates ``(omega_1, omega_2)`` (maximise); disturbance:
+    the pursuer's turn rate (minimises). The target is the paper's (eq. lx_func_2E1P):
+    the smallest of the *three* pairwise distances minus ``beta``, so the evaders
+    colliding with each other counts too -- the pursuer "tries to steer evaders to
+    collide either with the pursuer or with each other".
+    """
+
+    name: ClassVar[str] = "collision9d"
+    description: ClassVar[str] = ("two evaders and a pursuer, Dubins each, joint coordinates, "
+                                  "9-D, avoid (2E1P)")
+    axis_names: ClassVar[tuple[str, ...]] = tuple(f"x{i}" for i in range(1, 10))
+    periodic_axes: ClassVar[tuple[int, ...]] = (2, 5, 8)
+    plot_slice: ClassVar = VALIDATION_SLICE
+    mode: ClassVar[str] = "avoid"
+
+    v_e: float = param(0.75, "speed of both evaders [m/s]")
+
+    @property
+    def domain(self) -> Box:
+        e, pi = self.extent, math.pi
+        return Box((-e, -e, -pi) * 3, (e, e, pi) * 3)
+
+    @property
+    def control_box(self) -> Box:
+        w = self.omega_max
+        return Box((-w, -w), (w, w))
+
+    def drift(self, x, xp):
+        out = []
+        for base, v in ((EVADER_1, self.v_e), (EVADER_2, self.v_e), (PURSUER, self.v_p)):
+            out += [v * xp.cos(x[base + 2]), v * xp.sin(x[base + 2]), 0.0]
+        return tuple(out)
+
+    def control_matrix(self, x, xp):
+        rows = [(0.0, 0.0)] * 9
+        rows[EVADER_1 + 2], rows[EVADER_2 + 2] = (1.0, 0.0), (0.0, 1.0)
+        return tuple(rows)
+
+    def disturbance_matrix(self, x, xp):
+        rows = [(0.0,)] * 9
+        rows[PURSUER + 2] = (1.0,)
+        return tuple(rows)
+
+    def pair_distances(self, x, xp):
+        """``(|e1 - p|, |e2 - p|, |e1 - e2|)``."""
+        def dist(a, b):
+            return xp.sqrt((x[a] - x[b]) ** 2 + (x[a + 1] - x[b + 1]) ** 2)
+
+        return dist(EVADER_1, PURSUER), dist(EVADER_2, PURSUER), dist(EVADER_1, EVADER_2)
+
+    def target(self, x, xp):
+        d1, d2, d3 = self.pair_distances(x, xp)
+        return xp.minimum(xp.minimum(d1, d2), d3) - self.beta
+
+    def target_rate_bound(self) -> float:
+        """``max(2 v_e, v_e + v_p)``: each pairwise distance falls at most at the sum of
+        its two vehicles' speeds (an Euler step too: a straight segment of each), and a
+        minimum falls no faster than the fastest of its terms."""
+        return max(2.0 * self.v_e, self.v_e + self.v_p)
+
+    # -- the three pairwise games -----------------------------------------------------
+    def pursuer_in_evader1(self, x, xp):
+        """Air3D's state of the pair (evader 1, pursuer): the pursuer in evader 1's frame."""
+        return frame_state(x, EVADER_1, PURSUER, xp)
+
+    def pursuer_in_evader2(self, x, xp):
+        """Air3D's state of the pair (evader 2, pursuer): the pursuer in evader 2's frame."""
+        return frame_state(x, EVADER_2, PURSUER, xp)
+
+    def evader2_in_evader1(self, x, xp):
+        """:class:`Cooperative3D`'s state of the evaders: evader 2 in evader 1's frame."""
+        return frame_state(x, EVADER_1, EVADER_2, xp)
+
+    def pair_systems(self, extent: float | None = None) -> tuple[Air3D, Cooperative3D]:
+        """The pursuit-evasion pair (Air3D) and the cooperative pair; ``extent`` bounds
+        their relative positions.
+
+        Default: ``2 * sqrt(2) * extent``, the largest relative coordinate two vehicles
+        in this domain can have after the rotation into one's frame, so the pairwise
+        values are never extrapolated.
+        """
+        reach = 2.0 * math.sqrt(2.0) * self.extent if extent is None else extent
+        shared = dict(v_e=self.v_e, omega_max=self.omega_max, beta=self.beta, extent=reach,
+                      horizon=self.horizon)
+        return Air3D(v_p=self.v_p, **shared), Cooperative3D(v_p=self.v_e, **shared)
+
+    def pairwise_members(self):
+        """The three maps of the pairwise bound, as
+        :class:`~reachbench.core.projection.Projection` objects: evader 1 - pursuer and
+        evader 2 - pursuer onto Air3D, evader 1 - evader 2 onto :class:`Cooperative3D`."""
+        from reachbench.core.projection import Projection
+
+        air3d, coop = self.pair_systems()
+        return (
+            Projection("evader1-pursuer", air3d, self.pursuer_in_evader1,
+                       "the pursuer in evader 1's frame (Air3D)"),
+            Projection("evader2-pursuer", air3d, self.pursuer_in_evader2,
+                       "the pursuer in evader 2's frame (Air3D)"),
+            Projection("evader1-evader2", coop, self.evader2_in_evader1,
+                       "evader 2 in evader 1's frame (both steer apart: cooperative3d)"),
+        )
+
+    def bounds(self) -> dict:
+        """``pairwise``: the union of the three pairwise BRTs, an inner bound.
+
+        Each pair's game is played on the whole plane in its relative coordinates:
+        if the pursuer can force a collision with one evader in their 3-D game, it can
+        in the 9-D one by playing that strategy and ignoring the other evader; if the
+        evaders cannot stay apart even cooperating, nothing the pursuer does separates
+        them. Since the 9-D target is the smallest of the pairwise distances, every
+        pair's target lies inside it, so ``min_i V_i(phi_i(x)) >= V_9d(x)``.
+        """
+        from reachbench.core.bounds import Bound
+
+        return {"pairwise": Bound(
+            name="pairwise", side="inner", members=self.pairwise_members(),
+            description="a pair that cannot escape each other collides whatever the third "
+                        "vehicle does: the union of the pairwise BRTs (two Air3D games and "
+                        "the cooperative evader pair) lies inside the 9-D BRT")}
