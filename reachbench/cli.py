@@ -18,7 +18,7 @@ from reachbench.core.errors import ReachbenchError, UsageError
 ACCURACIES = ("low", "medium", "high", "very_high")
 #: More threads than this is a typo, not a machine (torch and numba refuse far less).
 MAX_THREADS = 4096
-PROFILES = ("quick", "paper", "ci")
+PROFILES = ("quick", "paper", "ci", "sweep")
 
 EPILOG_RUN = """examples:
   reachbench run air3d --solvers grid,neural
@@ -81,7 +81,8 @@ def _add_run(sub) -> None:
                         "(the estimate comes with the refusal). Default: 100000")
     n = p.add_argument_group("neural solver")
     n.add_argument("--profile", choices=PROFILES, default="quick",
-                   help="training profile: quick (CPU, minutes), paper (GPU), ci (seconds). "
+                   help="training profile: quick (CPU, minutes), paper (GPU), ci (seconds), "
+                        "sweep (a cell of a CPU sweep, a few minutes on one core). "
                         "Default: %(default)r")
     n.add_argument("--device", default="cpu", help="torch device, cpu or cuda. Default: %(default)r")
     n.add_argument("--seed", type=_seed, default=0,
@@ -139,6 +140,10 @@ def _add_run(sub) -> None:
     r.add_argument("--rollout-disturbance", choices=("reference", "own", "both"), default=None,
                    help="worst-case disturbance from the grid reference, from the solver's own "
                         "value function, or both. Default: 'reference'")
+    r.add_argument("--rollout-box", type=float, default=None, metavar="SCALE",
+                   help="the grid reference's worst-case disturbance also covers a box SCALE "
+                        "times the domain's width (a second, coarser solve), so rollouts that "
+                        "leave the domain stay verified; 1: the domain only. Default: 2")
     r.add_argument("--rollout-epsilon", type=float, default=None, metavar="EPS",
                    help="delta-level recovery: guaranteed violation rate. Default: 1e-3 (ci: 0.05)")
     r.add_argument("--rollout-beta", type=float, default=None, metavar="BETA",
@@ -150,7 +155,8 @@ def _add_run(sub) -> None:
                         "within it) or one uniform pass (a share of the domain; avoid problems). "
                         "Default: 'rounds'")
     r.add_argument("--rollout-seed", type=_seed, default=None,
-                   help="seed of the rollout sampling (0 <= SEED < 2**63). Default: --seed")
+                   help="seed of the rollout sampling (0 <= SEED < 2**63), independent of "
+                        "--seed. Default: 0")
 
 
 def _seed(text: str) -> int:
@@ -190,6 +196,9 @@ def build_parser() -> argparse.ArgumentParser:
     _add_list(sub)
     _add_warmup(sub)
     from reachbench import commands
+    from reachbench.sweeps.command import add_parser as add_sweep
+
+    add_sweep(sub)
 
     commands.add_parsers(sub)
     return parser
@@ -233,12 +242,26 @@ def _parse_grid(text: str) -> tuple[int, ...] | int:
 
 def cmd_run(args) -> int:
     from reachbench import pipeline
+    from reachbench.reporting.tables import summary
+
+    ctx = pipeline.run(request_from_args(args))  # validates every option before it writes anything
+    print(summary(ctx))
+    return 0
+
+
+def request_from_args(args):
+    """The :class:`~reachbench.harness.spec.RunSpec` of parsed ``reachbench run`` arguments.
+
+    Raises
+    ------
+    UsageError
+        For a bad flag value (nothing is written; the solvers' own checks come later).
+    """
     from reachbench.core.systems import make_system
     from reachbench.harness.runfolder import check_results, default_out
     from reachbench.harness.solvers import parse_solvers
     from reachbench.harness.spec import RunSpec
     from reachbench.harness.store import default_results_dir
-    from reachbench.reporting.tables import summary
 
     overrides = _parse_overrides(args.set, "--set")
     if args.horizon is not None:
@@ -269,15 +292,42 @@ def cmd_run(args) -> int:
         "rollout_rounds": args.rollout_rounds, "rollout_seed": args.rollout_seed,
         "reference": args.reference, "reference_grid": args.reference_grid,
         "eval_samples": args.eval_samples, "reference_check": args.reference_check,
-        "delta_method": args.delta_method,
+        "delta_method": args.delta_method, "rollout_box": args.rollout_box,
     }
+    # a flag left out takes RunSpec's default (DEFAULT_OPTIONS, the one place they live)
+    options = {k: v for k, v in options.items() if v is not None}
     request = RunSpec.build(system, solvers, _parse_grid(args.grid), args.times, out,
                                options=options, use_cache=not args.no_cache,
                                results_dir=results, overwrite=args.overwrite,
-                               progress=sys.stderr.isatty() and not args.quiet)
-    ctx = pipeline.run(request)  # validates every option before it writes anything
-    print(summary(ctx))
-    return 0
+                               progress=sys.stderr.isatty() and not getattr(args, "quiet", False))
+    return request
+
+
+class _RaisingParser(_Parser):
+    """argparse whose errors are :class:`UsageError` (for callers other than the shell)."""
+
+    def error(self, message: str):  # noqa: D401 - argparse API
+        raise UsageError(message)
+
+
+def run_command():
+    """``reachbench run``'s parser (raising :class:`UsageError`) and RunSpec builder.
+
+    A sweep builds each cell through it, so a cell takes exactly the flags of
+    ``reachbench run``, checked the same way.
+    """
+    from reachbench.sweeps.cells import RunCommand
+
+    root = _RaisingParser(prog="reachbench")
+    sub = root.add_subparsers(dest="command", parser_class=_RaisingParser)
+    _add_run(sub)
+    return RunCommand(sub.choices["run"], request_from_args)
+
+
+def cmd_sweep(args) -> int:
+    from reachbench.sweeps.command import cmd_sweep as sweep
+
+    return sweep(args, run_command())
 
 
 def cmd_list(args) -> int:
@@ -315,7 +365,8 @@ def main(argv: list[str] | None = None) -> int:
     _configure_logging(args.verbose, args.quiet)
     from reachbench import commands
 
-    handlers = {"run": cmd_run, "list": cmd_list, "warmup": cmd_warmup, **commands.HANDLERS}
+    handlers = {"run": cmd_run, "list": cmd_list, "warmup": cmd_warmup, "sweep": cmd_sweep,
+                **commands.HANDLERS}
     try:
         return handlers[args.command](args)
     except ReachbenchError as exc:

@@ -71,6 +71,7 @@ class EvaluationSettings:
     record: int = 12
     eval_samples: int | None = None
     delta_method: str = "rounds"
+    rollout_box: float = 2.0
 
     #: Defaults per training profile. ``paper`` is Lin & Bansal's recipe (eps 1e-3,
     #: beta 1e-16: N = 75,683 states a round); ``quick`` keeps eps and loosens beta to
@@ -95,12 +96,13 @@ class EvaluationSettings:
                 "disturbance": "rollout_disturbance", "epsilon": "rollout_epsilon",
                 "beta": "rollout_beta", "rounds": "rollout_rounds", "seed": "rollout_seed",
                 "record": "rollout_record", "band_width": "band_width", "times": "eval_times",
-                "eval_samples": "eval_samples", "delta_method": "delta_method"}
+                "eval_samples": "eval_samples", "delta_method": "delta_method",
+                "rollout_box": "rollout_box"}
         for field_, key in keys.items():
             if options.get(key) is not None:
                 base[field_] = options[key]
-        if "seed" not in base and options.get("seed") is not None:
-            base["seed"] = options["seed"]
+        # The rollout seed never follows the training seed (--seed): a seed sweep then
+        # varies the network alone, not the network and the rollout sample together.
         if base.get("samples") == 0:  # --rollout-samples 0 switches rollouts off
             base["rollouts"], base["samples"] = False, None
         if base.get("times") is not None:
@@ -116,6 +118,10 @@ class EvaluationSettings:
         if self.disturbance not in DISTURBANCES:
             raise UsageError(f"--rollout-disturbance {self.disturbance!r}: choose from "
                              f"{', '.join(DISTURBANCES)}")
+        if not (isinstance(self.rollout_box, (int, float)) and math.isfinite(self.rollout_box)
+                and 1.0 <= self.rollout_box <= 10.0):
+            raise UsageError(f"--rollout-box {self.rollout_box!r}: use 1 (the domain) to 10 "
+                             "times the domain's width")
         if not (math.isfinite(self.dt) and self.dt > 0):
             raise UsageError(f"--rollout-dt {self.dt!r}: must be a positive number of seconds")
         if self.samples is not None and not 1 <= int(self.samples) <= MAX_SAMPLES:

@@ -8,9 +8,12 @@ violations of states marked safe for avoid problems, failures to reach the targe
 reach problems.
 
 No verdict rests on extrapolated values: an *unverified* rollout (a good outcome
-reached after leaving the disturbance field's box while its outcome was open)
-counts as a failure in the upper confidence bound and in the delta-level
-recovery; the observed rate counts only the failures seen.
+reached after leaving the disturbance field's box while its outcome was open) is
+counted apart: the rate, its bound and the delta level count the failures seen, and
+``rollout_unverified_as_failed_ucb_pct`` the bound with every unverified rollout
+counted as a failure. A grid reference's field is nested in a solve on a box
+``--rollout-box`` times as wide (2 by default), which leaves about no rollout
+unverified (Air3D: 30 % left the domain, none the wider box).
 """
 
 from __future__ import annotations
@@ -57,7 +60,10 @@ def verify_solver(ctx, name: str, disturbance: str, settings: EvaluationSettings
     terms = TERMS[sense]
     reference = ctx.request.reference
     ref_model = ctx.models.get(reference) if reference else None
-    field = model if disturbance == "own" or ref_model is None else ref_model
+    if disturbance == "own" or ref_model is None:
+        field = model
+    else:  # the reference, nested in a wider solve where there is one (--rollout-box)
+        field = ctx.rollout_fields.get(reference, ref_model)
     rng = np.random.default_rng(settings.seed)
     n = int(settings.samples or settings.scenario_size)
     started = time.perf_counter()

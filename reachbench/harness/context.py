@@ -58,6 +58,9 @@ class RunContext:
         self.reference_checks: dict[str, list[ValueFunction]] = {}
         #: A projection reference's value function on its own (low-dimensional) grid.
         self.low_values: dict[str, ValueFunction] = {}
+        #: A reference's worst-case field for rollouts when it is not the reference itself
+        #: (a grid reference nested in a solve on a larger box: ``--rollout-box``).
+        self.rollout_fields: dict[str, Any] = {}
         #: What each solver says it is (:class:`SolverRecord`), set by its runner.
         self.records: dict[str, SolverRecord] = {}
         #: Each solver's queryable model: ``value(x, tau)`` and ``gradient(x, tau)``

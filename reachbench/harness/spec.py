@@ -47,6 +47,9 @@ DEFAULT_OPTIONS: Mapping[str, Any] = MappingProxyType({
     "rollout_disturbance": None, "rollout_epsilon": None, "rollout_beta": None,
     "rollout_rounds": None, "rollout_seed": None, "rollout_record": None,
     "band_width": None, "eval_times": None, "eval_samples": None, "delta_method": None,
+    # a rollout's disturbance field covers this many times the domain's width, so that
+    # trajectories leaving the domain stay verified (reachbench.harness.runners.grid)
+    "rollout_box": 2.0,
     # the reference (reachbench.harness.references)
     "reference": None, "reference_grid": None, "reference_check": "auto",
 })

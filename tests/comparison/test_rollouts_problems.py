@@ -289,6 +289,7 @@ class _Ctx:
         self.request = SimpleNamespace(reference="grid", options=options, progress=False)
         self.staging = tmp_path
         self.rows, self.notes = [], []
+        self.rollout_fields = {}
 
     def add_metric(self, solver, metric, value, unit, **scope):
         self.rows.append((solver, metric, scope.get("disturbance"), value))

@@ -80,6 +80,7 @@ OPTIONS = {
     "--rollout-beta": _small("1e-4", "0.5"),
     "--rollout-rounds": _small("0", "1", "2") | st.just("1000"),
     "--rollout-seed": _small("0", "3"),
+    "--rollout-box": _small("1", "2", "0.5") | st.just("1e308"),
     "--reference": st.sampled_from(["grid", "neural", "none", "air3d-projection", "", "é"]),
     "--reference-grid": _small("7", "9"),
     "--eval-samples": _small("100", "1000") | st.just(str(10**12)),

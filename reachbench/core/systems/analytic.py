@@ -28,6 +28,8 @@ def _shrink(a: Any, amount: float, xp: Any) -> Any:
 class _Integrator(ControlAffineSystem):
     """Shared parameters and the closed form of the box-input integrators."""
 
+    extent_parameter: ClassVar[str] = "extent"
+
     #: ``l = |x| - radius`` is a distance: 1-Lipschitz (for the target rate bound).
     target_lipschitz: ClassVar[float] = 1.0
 

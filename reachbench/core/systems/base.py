@@ -148,6 +148,18 @@ class AbstractSystem(abc.ABC):
         (:class:`reachbench.core.bounds.Bound`); none by default."""
         return {}
 
+    #: The parameter that scales the non-periodic axes of :attr:`domain` about its centre
+    #: (``None``: a fixed domain). Rollouts that leave the domain are judged against a
+    #: solve on an :meth:`enlarged` box (``--rollout-box``).
+    extent_parameter: ClassVar[str | None] = None
+
+    def enlarged(self, factor: float) -> "AbstractSystem | None":
+        """The same game on a domain ``factor`` times as wide (``None``: not offered)."""
+        if self.extent_parameter is None:
+            return None
+        value = getattr(self, self.extent_parameter)
+        return dataclasses.replace(self, **{self.extent_parameter: factor * value})  # type: ignore[type-var]
+
     #: The grid a *low* system is solved on when it serves as a projection or bound
     #: member and ``--reference-grid`` is not given (``None``: 101 nodes per axis).
     reference_grid_shape: ClassVar[tuple[int, ...] | None] = None

@@ -8,6 +8,7 @@ disturbance) and checks; they differ only in their states.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import ClassVar
 
 from reachbench.core.systems.base import Box, ControlAffineSystem, param
 
@@ -15,6 +16,8 @@ from reachbench.core.systems.base import Box, ControlAffineSystem, param
 @dataclass(frozen=True)
 class DubinsGame(ControlAffineSystem):
     """Parameters and turn-rate boxes of a pursuit-evasion game between Dubins vehicles."""
+
+    extent_parameter: ClassVar[str] = "extent"
 
     v_e: float = param(0.75, "evader speed [m/s]")
     v_p: float = param(0.75, "pursuer speed [m/s]")

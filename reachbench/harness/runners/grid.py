@@ -186,10 +186,43 @@ def run(ctx: RunContext) -> None:
     ctx.manifest["grid_solver"] = {"cache_key": key, "cache_hit": hit, **meta}
     if ctx.request.reference == "grid" and reference_check(ctx.request.options):
         check_reference(ctx, "grid", ctx.request)
+    if ctx.request.reference == "grid":
+        rollout_field(ctx, vf)
     params = settings_from_options(ctx.request.options).to_dict()
     params.update(grid=list(ctx.request.grid.shape),
                   problem=ctx.request.options.get("problem") or ctx.system.default_problem)
     ctx.record(SolverRecord("grid", trained=False, parameters=params, cache_key=key))
+
+
+def rollout_field(ctx: RunContext, vf) -> None:
+    """Nest the reference in a solve on a box ``--rollout-box`` times as wide, for rollouts.
+
+    Trajectories leave the domain (in the Air3D example about a third of them); there the
+    reference's gradients are extrapolated and its worst-case disturbance may play badly,
+    so their good outcomes would be unverified. The outer solve keeps the run's node count
+    per axis (a coarser spacing: it only plays outside the fine box) and is cached.
+    """
+    from reachbench.core.grid import Grid
+    from reachbench.core.nested import NestedValue
+
+    opts = ctx.request.options
+    scale = float(opts.get("rollout_box") or 1.0)
+    big = ctx.system.enlarged(scale) if scale > 1.0 else None
+    if big is None or opts.get("rollout_samples") == 0 or opts.get("rollout_disturbance") == "own":
+        return
+    grid = Grid.for_system(big, ctx.request.grid.shape)
+    settings = settings_from_options(opts)
+    problem = opts.get("problem") or ctx.system.default_problem
+    started = time.perf_counter()
+    outer, key, hit = cached_solve(ctx.store, big, grid, ctx.request.times, settings, problem,
+                                   use_cache=ctx.request.use_cache, progress=ctx.request.progress)
+    ctx.rollout_fields["grid"] = NestedValue(vf, outer)
+    seconds = time.perf_counter() - started
+    ctx.manifest["rollout_field"] = {"scale": scale, "grid": grid.to_dict(), "cache_key": key,
+                                     "cache_hit": hit, "seconds": seconds}
+    ctx.note(f"rollout field: the grid reference nested in {big.name} on a {scale:g}x wider box "
+             f"({'x'.join(map(str, grid.shape))}, {'reused' if hit else 'solved'}, "
+             f"{seconds:.1f} s)")
 
 
 def _link_or_copy(src: Path, dst: Path) -> None:
