@@ -169,16 +169,31 @@ class NeuralValue:
         return self._inputs("d", x, tau)
 
     # -- on a grid ----------------------------------------------------------------------
-    def on_grid(self, grid, times, metadata: Mapping[str, Any] | None = None) -> ValueFunction:
+    def on_grid(self, grid, times, metadata: Mapping[str, Any] | None = None,
+                progress: bool | None = False) -> ValueFunction:
         """V sampled on ``grid``'s own nodes at each of ``times`` (the grid solver's layout).
 
-        :func:`on_grid_bytes` bounds its memory; keep the two in step.
+        :func:`on_grid_bytes` bounds its memory; keep the two in step. ``progress``: a
+        bar on a terminal (``True``), else a log line every 30 s (a 3 x 512 network takes
+        about 15 s per time on 101**3 nodes).
         """
+        from reachbench.core.progress import progress as make_progress
+
         states = grid.states().reshape(-1, grid.ndim)
         times = np.asarray(times, dtype=float)
         values = np.empty((len(times), *grid.shape))  # filled in place: no stacked copy
-        for i, t in enumerate(times):
-            values[i] = self.value(states, float(t), outside="clamp").reshape(grid.shape)
+        flat = values.reshape(len(times), -1)
+        step = max(BATCH, 1)
+        bar = make_progress(len(times) * states.shape[0], "network on the grid", "state",
+                            bar=bool(progress))
+        try:
+            for i, t in enumerate(times):
+                for s in range(0, states.shape[0], step):
+                    flat[i, s:s + step] = self.value(states[s:s + step], float(t),
+                                                     outside="clamp")
+                    bar.update(min(step, states.shape[0] - s))
+        finally:
+            bar.close()
         return ValueFunction(values, times, grid, dict(metadata or {}))
 
 

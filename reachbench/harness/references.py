@@ -64,7 +64,15 @@ def validate(spec) -> None:
     n = spec.options.get("reference_grid")
     if n is not None and not (isinstance(n, int) and n >= 3):
         raise UsageError(f"--reference-grid {n!r}: use at least 3 nodes per axis")
-    for _, member in low_systems(spec, spec.reference_plan):
+    ref = spec.reference_plan
+    if spec.options.get("reference_check") == "on" and (
+            ref is None or (ref.kind == "exact" and ref.solver != "grid")):
+        name = "none" if ref is None else ref.name
+        raise UsageError(f"--reference-check on: the reference {name!r} is not a grid solution, "
+                         "so there is no coarser solve to estimate its error from; use a grid "
+                         "reference (--reference grid, a projection or a bound) or "
+                         "--reference-check auto")
+    for _, member in low_systems(spec, ref):
         grid_runner.validate_options(low_spec(spec, member.system))
 
 

@@ -253,6 +253,28 @@ def _target_contour(ax, system, pos, lims, fixed_values=None) -> None:
         ax.contour(xs[0], xs[1], lval.T, levels=[0.0], colors="k", linewidths=1.0)
 
 
+def _vehicle_paths(ax, system, traj, violated) -> None:
+    """Each vehicle's path in the shared plane: one line style per vehicle, one colour per
+    rollout outcome (the target of a multi-vehicle game lives in the joint space)."""
+    styles = ["-", "--", ":", "-."]
+    dom = system.domain
+    (a, b) = next(iter(system.vehicles.values()))
+    ax.add_patch(_pyplot().Rectangle((dom.lo[a], dom.lo[b]), dom.hi[a] - dom.lo[a],
+                                     dom.hi[b] - dom.lo[b], fill=False, ls=":", ec="0.5", lw=0.8))
+    for k, (name, (i, j)) in enumerate(system.vehicles.items()):
+        style = styles[k % len(styles)]
+        for n, (tr, bad) in enumerate(zip(traj, violated)):
+            color = "tab:red" if bad else "tab:blue"
+            ax.plot(tr[:, i], tr[:, j], style, color=color, lw=0.9, alpha=0.8,
+                    label=name if n == 0 else None)
+            ax.plot(tr[0, i], tr[0, j], "o", color=color, ms=3)
+            ax.plot(tr[-1, i], tr[-1, j], "x", color=color, ms=4)
+    ax.legend(fontsize=7, loc="upper right")
+    ax.set_xlabel("x")
+    ax.set_ylabel("y")
+    ax.set_aspect("equal")
+
+
 def plot_rollouts(system, examples: Mapping[str, np.ndarray], path, *, title: str = "") -> None:
     """Example closed-loop trajectories with the target set (violators in red)."""
     plt = _pyplot()
@@ -261,7 +283,9 @@ def plot_rollouts(system, examples: Mapping[str, np.ndarray], path, *, title: st
     pos = _position_axes(system)
     dom = system.domain
     fig, ax = plt.subplots(figsize=(4.8, 4.2))
-    if len(pos) >= 2:
+    if getattr(system, "vehicles", None):
+        _vehicle_paths(ax, system, traj, violated)
+    elif len(pos) >= 2:
         lims = [(min(dom.lo[d], np.nanmin(traj[..., d])), max(dom.hi[d], np.nanmax(traj[..., d])))
                 for d in pos]
         _target_contour(ax, system, pos, lims)

@@ -114,6 +114,11 @@ def test_scores_on_samples_equal_scores_on_nodes_at_the_nodes(tmp_path):
     (["--reference-grid", "2"], "--reference-grid"),
     (["--eval-samples", "0"], "--eval-samples"),
     (["--eval-samples", str(10**12)], "--eval-samples"),
+    (["--solvers", "grid,neural", "--reference", "neural", "--reference-check", "on"],
+     "--reference-check"),
+    (["--reference", "slabs"], "--reference"),  # a bound of integrator2d, not of air3d
+    (["--rollout-box", "0.5"], "--rollout-box"),
+    (["--rollout-box", "nan"], "--rollout-box"),
 ])
 def test_bad_reference_options_are_one_line_errors(tmp_path, capsys, extra, flag):
     code = main(["run", "air3d", "--grid", "11", "--accuracy", "low", "--out",

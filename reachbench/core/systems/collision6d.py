@@ -30,6 +30,7 @@ class Collision6D(DubinsGame):
     #: evader's position).
     plot_slice: ClassVar = {0: 0.0, 1: 0.0, 2: math.pi / 2, 5: 0.0}
     mode: ClassVar[str] = "avoid"
+    vehicles: ClassVar = {"pursuer": (0, 1), "evader": (3, 4)}
 
     @property
     def domain(self) -> Box:

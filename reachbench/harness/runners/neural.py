@@ -274,7 +274,8 @@ def run(ctx) -> None:
         started = time.perf_counter()
         with torch_threads(opts.get("threads")):
             vf = nv.on_grid(req.grid, req.times, {"solver": "neural", "projection": nv.project,
-                                                     **_summary(model, info)})
+                                                     **_summary(model, info)},
+                            progress=req.progress)
         vf.save(folder / "value.npz")
         ctx.add_metric("neural", "grid_eval_time", time.perf_counter() - started, "s")
         ctx.add_metric("neural", "brt_volume_fraction", float((vf.final <= 0).mean()), "fraction")
