@@ -1,70 +1,28 @@
-"""Figures (matplotlib, headless): value slices, the paper's Fig. 1, errors, rollouts, 3-D BRTs.
+"""Figures of a run (matplotlib, headless): value slices, the paper's Fig. 1, errors, 3-D BRTs.
 
 Every figure is a small PNG written atomically without volatile metadata, so a
 rerun with the same numbers gives the same bytes. Colours of the BRT overlay
 follow the DeepReach paper (Fig. 1): overlap in green, disagreement in pink
 (dark pink: false-safe, the reference BRT the solver misses; light pink:
-false-unsafe).
+false-unsafe). Shared helpers live in :mod:`reachbench.reporting.plotting`, rollout
+figures in :mod:`reachbench.reporting.rollout_figures`.
 """
 
 from __future__ import annotations
 
 import logging
-import os
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+# plotting's names stay importable from here (other figure modules use them)
+from reachbench.reporting.plotting import (FALSE_SAFE, FALSE_UNSAFE, OVERLAP, _pyplot,  # noqa: F401
+                                           _where, plot_plane, save_figure, slice_states)
+from reachbench.reporting.rollout_figures import plot_rollouts, plot_violations
+
 log = logging.getLogger(__name__)
-
-OVERLAP, FALSE_SAFE, FALSE_UNSAFE = "#4caf50", "#d6246e", "#f6a5c8"
-
-
-def _pyplot():
-    import matplotlib
-
-    matplotlib.use("Agg", force=True)
-    import matplotlib.pyplot as plt
-
-    return plt
-
-
-def slice_states(grid, fixed: Mapping[int, float], resolution: int | None = None):
-    """States on the plane through ``fixed`` (axis -> value) spanned by the free axes."""
-    free = [d for d in range(grid.ndim) if d not in fixed]
-    axes = [grid.axes[d] if resolution is None else
-            np.linspace(grid.lo[d], grid.hi[d], resolution, endpoint=not grid.periodic[d])
-            for d in free]
-    mesh = np.meshgrid(*axes, indexing="ij")
-    states = np.empty(mesh[0].shape + (grid.ndim,))
-    for d, m in zip(free, mesh):
-        states[..., d] = m
-    for d, v in fixed.items():
-        states[..., d] = v
-    return free, axes, states
-
-
-def plot_plane(system, grid) -> dict[int, float]:
-    """Fixed axes of the default figure: the system's plot slice, then domain centres
-    for any axis beyond the first two free ones."""
-    fixed = {d: v for d, v in system.plot_slice.items() if d < grid.ndim}
-    free = [d for d in range(grid.ndim) if d not in fixed]
-    for d in free[2:]:
-        fixed[d] = 0.5 * (grid.lo[d] + grid.hi[d])
-    return dict(sorted(fixed.items()))
-
-
-def save_figure(fig, path: str | os.PathLike, dpi: int = 110) -> None:
-    from reachbench.core.io import atomic_open
-
-    with atomic_open(path) as fh:
-        fig.savefig(fh, format="png", dpi=dpi, metadata={"Software": None}, bbox_inches="tight")
-
-
-def _where(system, fixed: Mapping[int, float]) -> str:
-    return ", ".join(f"{system.axis_names[d]}={v:.3g}" for d, v in fixed.items())
 
 
 def plot_value_slice(vf, system, path, tau: float | None = None, title: str = "") -> None:
@@ -234,131 +192,6 @@ def plot_training_loss(log_csv, path, title: str = "neural training") -> bool:
     return True
 
 
-def _position_axes(system) -> list[int]:
-    return [d for d in range(system.state_dim) if d not in system.periodic_axes][:2]
-
-
-def _target_contour(ax, system, pos, lims, fixed_values=None) -> None:
-    """The target boundary ``l = 0`` on the plane of the position axes."""
-    xs = [np.linspace(lo, hi, 241) for lo, hi in lims]
-    mesh = np.meshgrid(*xs, indexing="ij")
-    comps = [np.zeros_like(mesh[0]) + (fixed_values or {}).get(d, 0.0)
-             for d in range(system.state_dim)]
-    for d, m in zip(pos, mesh):
-        comps[d] = m
-    lval = np.asarray(system.target(tuple(comps), np), dtype=float)
-    if np.nanmin(lval) < 0 < np.nanmax(lval):
-        ax.contourf(xs[0], xs[1], lval.T, levels=[np.nanmin(lval) - 1, 0.0], colors=["0.25"],
-                    alpha=0.35)
-        ax.contour(xs[0], xs[1], lval.T, levels=[0.0], colors="k", linewidths=1.0)
-
-
-def _vehicle_paths(ax, system, traj, violated) -> None:
-    """Each vehicle's path in the shared plane: one line style per vehicle, one colour per
-    rollout outcome (the target of a multi-vehicle game lives in the joint space)."""
-    styles = ["-", "--", ":", "-."]
-    dom = system.domain
-    (a, b) = next(iter(system.vehicles.values()))
-    ax.add_patch(_pyplot().Rectangle((dom.lo[a], dom.lo[b]), dom.hi[a] - dom.lo[a],
-                                     dom.hi[b] - dom.lo[b], fill=False, ls=":", ec="0.5", lw=0.8))
-    for k, (name, (i, j)) in enumerate(system.vehicles.items()):
-        style = styles[k % len(styles)]
-        for n, (tr, bad) in enumerate(zip(traj, violated)):
-            color = "tab:red" if bad else "tab:blue"
-            ax.plot(tr[:, i], tr[:, j], style, color=color, lw=0.9, alpha=0.8,
-                    label=name if n == 0 else None)
-            ax.plot(tr[0, i], tr[0, j], "o", color=color, ms=3)
-            ax.plot(tr[-1, i], tr[-1, j], "x", color=color, ms=4)
-    ax.legend(fontsize=7, loc="upper right")
-    ax.set_xlabel("x")
-    ax.set_ylabel("y")
-    ax.set_aspect("equal")
-
-
-def plot_rollouts(system, examples: Mapping[str, np.ndarray], path, *, title: str = "") -> None:
-    """Example closed-loop trajectories with the target set (violators in red)."""
-    plt = _pyplot()
-    traj, violated = examples["trajectories"], np.asarray(examples["violated"], dtype=bool)
-    dt = float(examples.get("dt", 1.0))
-    pos = _position_axes(system)
-    dom = system.domain
-    fig, ax = plt.subplots(figsize=(4.8, 4.2))
-    if getattr(system, "vehicles", None):
-        _vehicle_paths(ax, system, traj, violated)
-    elif len(pos) >= 2:
-        lims = [(min(dom.lo[d], np.nanmin(traj[..., d])), max(dom.hi[d], np.nanmax(traj[..., d])))
-                for d in pos]
-        _target_contour(ax, system, pos, lims)
-        ax.add_patch(_pyplot().Rectangle((dom.lo[pos[0]], dom.lo[pos[1]]),
-                                         dom.hi[pos[0]] - dom.lo[pos[0]],
-                                         dom.hi[pos[1]] - dom.lo[pos[1]], fill=False, ls=":",
-                                         ec="0.5", lw=0.8))
-        for tr, bad in zip(traj, violated):
-            color = "tab:red" if bad else "tab:blue"
-            ax.plot(tr[:, pos[0]], tr[:, pos[1]], color=color, lw=0.9, alpha=0.85)
-            ax.plot(tr[0, pos[0]], tr[0, pos[1]], "o", color=color, ms=3)
-            ax.plot(tr[-1, pos[0]], tr[-1, pos[1]], "x", color=color, ms=4)
-        ax.set_xlabel(system.axis_names[pos[0]])
-        ax.set_ylabel(system.axis_names[pos[1]])
-        ax.set_aspect("equal")
-    else:
-        t = dt * np.arange(traj.shape[1])
-        d = pos[0] if pos else 0
-        for tr, bad in zip(traj, violated):
-            ax.plot(t, tr[:, d], color="tab:red" if bad else "tab:blue", lw=0.9)
-        ax.set_xlabel("t")
-        ax.set_ylabel(system.axis_names[d])
-    ax.set_title(title or f"{system.name}: example rollouts (o start, x end; red: violation)",
-                 fontsize=8)
-    save_figure(fig, path)
-    plt.close(fig)
-
-
-def plot_violations(system, rollouts: Mapping[str, np.ndarray], path, *, ref=None,
-                    title: str = "") -> None:
-    """Initial states of the violating rollouts, over the projection of the reference BRT."""
-    plt = _pyplot()
-    x0, bad = rollouts["x0"], np.asarray(rollouts["violated"], dtype=bool)
-    pos = _position_axes(system)
-    dom = system.domain
-    fig, ax = plt.subplots(figsize=(5.0, 4.2))
-    if len(pos) >= 2:
-        if ref is not None:
-            final = ref.at(ref.horizon)
-            other = tuple(d for d in range(final.ndim) if d not in pos)
-            shadow = (final.min(axis=other) if other else final) <= 0
-            ax.contourf(ref.grid.axes[pos[0]], ref.grid.axes[pos[1]], shadow.T.astype(float),
-                        levels=[0.5, 1.5], colors=["0.85"])
-            ax.contour(ref.grid.axes[pos[0]], ref.grid.axes[pos[1]], shadow.T.astype(float),
-                       levels=[0.5], colors="0.5", linewidths=0.7)
-        _target_contour(ax, system, pos, [(dom.lo[d], dom.hi[d]) for d in pos])
-        if bad.any():
-            rest = [d for d in range(system.state_dim) if d not in pos]
-            style = dict(s=14, edgecolors="k", linewidths=0.3, zorder=3)
-            if rest:  # colour by the first remaining axis (a heading: a cyclic map)
-                sc = ax.scatter(x0[bad, pos[0]], x0[bad, pos[1]], c=x0[bad, rest[0]],
-                                cmap="twilight", **style)
-                fig.colorbar(sc, ax=ax, label=system.axis_names[rest[0]], shrink=0.85)
-            else:
-                ax.scatter(x0[bad, pos[0]], x0[bad, pos[1]], color="tab:red", **style)
-        ax.set_xlim(dom.lo[pos[0]], dom.hi[pos[0]])
-        ax.set_ylim(dom.lo[pos[1]], dom.hi[pos[1]])
-        ax.set_xlabel(system.axis_names[pos[0]])
-        ax.set_ylabel(system.axis_names[pos[1]])
-        ax.set_aspect("equal")
-    else:
-        d = pos[0] if pos else 0
-        ax.hist(x0[:, d], bins=60, color="0.8", label="marked safe")
-        if bad.any():
-            ax.hist(x0[bad, d], bins=60, color="tab:red", label="violating")
-        ax.set_xlabel(system.axis_names[d])
-        ax.legend(fontsize=7)
-    ax.set_title(title or f"{int(bad.sum())} of {bad.size} marked-safe initial states violate "
-                 "(grey: reference BRT projection)", fontsize=8)
-    save_figure(fig, path)
-    plt.close(fig)
-
-
 def _surface(vf, tau):
     """Marching-cubes mesh of ``{V = 0}`` in state coordinates (periodic axes closed)."""
     from skimage.measure import marching_cubes
@@ -418,6 +251,41 @@ def plot_brt_surfaces(vfs: Mapping[str, Any], system, path, *, tau: float | None
 
 
 # -- all figures of a run -------------------------------------------------------------------------
+class _OnSlice:
+    """A model with no values on the run's grid, seen through the grid's slice (figures)."""
+
+    def __init__(self, model, grid, horizon: float) -> None:
+        self.model, self.grid, self.horizon = model, grid, horizon
+
+    def value(self, states, tau, outside="clamp"):
+        flat = np.asarray(states, dtype=float).reshape(-1, states.shape[-1])
+        return np.asarray(self.model.value(flat, tau), dtype=float).reshape(states.shape[:-1])
+
+
+def _sampled_comparisons(out, system, models, reference, manifest, add) -> None:
+    """Slices of each solver against a reference that lives on samples (a projection or a
+    bound): the value function on the plot plane, evaluated there and nowhere else."""
+    from reachbench.core.grid import Grid
+
+    g = manifest["grid"]
+    grid = Grid(tuple(g["lo"]), tuple(g["hi"]), tuple(g["shape"]), tuple(g["periodic"]))
+    horizon = float((manifest.get("times") or [system.horizon])[-1])
+    kind = (manifest.get("reference") or {}).get("kind")
+    ref = _OnSlice(models[reference], grid, horizon)
+    where = _where(system, plot_plane(system, grid))
+    for name, model in models.items():
+        if name == reference:
+            continue
+        plot_value_comparison(ref, _OnSlice(model, grid, horizon), system,
+                              out / f"value_comparison_{name}.png", names=(reference, name))
+        colours = ("overlap green, pink where they differ (dark: the bound's set only, light: "
+                   f"{name}'s only)" if kind == "bounds" else
+                   "overlap green, disagreement pink (dark: false-safe, light: false-unsafe)")
+        add(f"value_comparison_{name}.png",
+            f"Value slices at tau = T ({where}) of the {reference} reference (left) and {name} "
+            f"(middle), evaluated on the slice; their sets overlaid (right): {colours}.")
+
+
 def run_figures(folder: Path, system, values: Mapping[str, Any], models: Mapping[str, Any],
                 reference: str, manifest: Mapping[str, Any]) -> list[dict[str, str]]:
     """Draw every figure of a run into ``folder/figures``; returns ``[{path, caption}]``."""
@@ -443,6 +311,8 @@ def run_figures(folder: Path, system, values: Mapping[str, Any], models: Mapping
             plot_error_map(ref, vf, system, out / f"error_map_{name}.png", name=name)
             add(f"error_map_{name}.png", f"Error of {name} against {reference} at tau = T: "
                 "signed on the slice, largest absolute over the remaining axes.")
+    if ref is None and models.get(reference) is not None and manifest.get("grid"):
+        _sampled_comparisons(out, system, models, reference, manifest, add)
     for log_csv in sorted(folder.glob("*/**/training_log.csv")):
         solver = log_csv.relative_to(folder).parts[0]
         fname = f"training_loss_{solver}.png"
