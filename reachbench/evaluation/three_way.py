@@ -251,7 +251,7 @@ def evaluate_three_way(ctx, horizon: float, *, samples: int = 200_000, max_tests
     For the evaluation stage (:mod:`reachbench.evaluation.stage`) to call after the
     bound's scores: the error bar is the ``reference_error_bar`` metric the bound
     scoring wrote at ``tau = horizon`` (``0`` when there is none). Writes the metrics,
-    saves the tested states and verdicts to ``rollouts/three-way-SOLVER.npz`` and
+    saves the tested states and verdicts to ``three_way/SOLVER.npz`` and
     returns the summary for the manifest (``None``: the reference is not an inner bound).
     """
     plan = ctx.request.reference_plan
@@ -288,7 +288,8 @@ def _error_bar(rows, reference: str, horizon: float) -> float:
 def _save(ctx, name: str, res: ThreeWayResult) -> None:
     from reachbench.core.io import atomic_open
 
-    path = ctx.staging / "rollouts" / f"three-way-{name}.npz"
+    # not under rollouts/: every file there is read as a verification's outcomes
+    path = ctx.staging / "three_way" / f"{name}.npz"
     with atomic_open(path) as fh:
         np.savez_compressed(fh, x0=res.states, failed_own=res.failed_own,
                             failed_bound=res.failed_bound, unverified_own=res.unverified_own,

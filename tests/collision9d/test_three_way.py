@@ -136,7 +136,7 @@ def test_the_stage_hook_writes_the_metrics_and_the_caveat(game, bound_value, tmp
     assert written == set(METRICS)
     assert any(CAVEAT in n for n in ctx.notes)
     assert "proves nothing about all strategies" in CAVEAT
-    saved = np.load(tmp_path / "rollouts" / "three-way-net.npz")
+    saved = np.load(tmp_path / "three_way" / "net.npz")
     assert saved["x0"].shape == (8, 9)
     # not a bound reference: nothing to do
     exact = ReferencePlan("grid", "exact", solver="grid")

@@ -1,0 +1,65 @@
+"""Paper Fig. 3: the slice, the pink region, the two starts and the run hook."""
+
+import math
+
+import numpy as np
+
+from reachbench.core.systems import make_system
+from reachbench.core.systems.collision9d import PURSUER, VALIDATION_SLICE
+from reachbench.reporting.collision9d_figures import (figure3, min_pair_distance,
+                                                      run_figures, slice_states)
+
+T = 1.0
+
+
+class _Shifted:
+    """A solver that claims ``shift`` more than the bound: its three-way region is
+    ``{0 < B <= shift}``; it steers with the bound's gradient."""
+
+    def __init__(self, bound, shift):
+        self.bound, self.shift = bound, shift
+
+    def value(self, x, tau):
+        return self.bound.value(x, tau) - self.shift
+
+    def gradient(self, x, tau):
+        return self.bound.gradient(x, tau)
+
+
+def test_the_slice_is_deepreachs_validation_configuration(game):
+    axis, states = slice_states(game, 5)
+    assert states.shape == (5, 5, 9)
+    np.testing.assert_allclose(axis, np.linspace(-1, 1, 5))
+    assert states[1, 3, PURSUER] == axis[1] and states[1, 3, PURSUER + 1] == axis[3]
+    for d, v in VALIDATION_SLICE.items():
+        assert np.all(states[..., d] == v)
+    assert VALIDATION_SLICE[PURSUER + 2] == -2.54 and VALIDATION_SLICE[5] == -2.44
+
+
+def test_min_pair_distance_is_the_smallest_of_three(game):
+    tr = np.array([[0, 0, 0, 1, 0, 0, 0, 2, 0], [0, 0, 0, 0.3, 0.4, 0, 3, 3, 0]], dtype=float)
+    np.testing.assert_allclose(min_pair_distance(game, tr), [1.0, 0.5])
+
+
+def test_figure3_draws_and_picks_starts_on_the_right_sides(game, bound_value, tmp_path):
+    solver = _Shifted(bound_value, 0.15)
+    path = tmp_path / "fig.png"
+    shown = figure3(game, solver, bound_value, path, horizon=T, n=31, candidates=4, dt=0.05)
+    assert path.stat().st_size > 10_000
+    _, states = slice_states(game, 31)
+    b = bound_value.value(states.reshape(-1, 9), T)
+    assert math.isclose(shown["union_pct"], 100 * np.mean(b <= 0))
+    assert math.isclose(shown["three_way_pct"], 100 * np.mean((b > 0) & (b <= 0.15)))
+    assert 0 < shown["three_way_pct"] < 100 - shown["union_pct"]
+    inside, outside = shown["starts"]["inside"], shown["starts"]["outside"]
+    b_in, b_out = (bound_value.value(s["x0"][None], T)[0] for s in (inside, outside))
+    assert 0 < b_in <= 0.15 and inside["value"] <= 0 and inside["collides_9d"]
+    assert b_out > 0.15 and outside["value"] > 0 and not outside["collides_9d"]
+
+
+def test_the_run_hook_draws_only_for_the_9d_game_against_an_inner_bound(game, bound_value,
+                                                                        tmp_path):
+    models = {"pairwise": bound_value, "net": _Shifted(bound_value, 0.15)}
+    assert run_figures(tmp_path, make_system("air3d"), models, "pairwise", {}) == []
+    assert run_figures(tmp_path, game, {"net": models["net"]}, "net", {}) == []
+    assert run_figures(tmp_path, game, {"pairwise": bound_value}, "pairwise", {}) == []
