@@ -2,26 +2,27 @@
 
 A report is built from what the folder holds, never by recomputing: the metric
 table (``metrics.csv`` or the rows in memory), ``manifest.json`` and the PNG
-figures under ``figures/``. The content is a list of blocks (heading, paragraph,
-table, figure, list) rendered twice: to Markdown (figures linked) and to plain
-HTML with the PNGs embedded as base64 (no template engine, no network).
+figures under ``figures/``. Its blocks and their rendering are in
+:mod:`reachbench.reporting.blocks`, the rollout section in
+:mod:`reachbench.reporting.rollout_report`.
 """
 
 from __future__ import annotations
 
-import base64
-import html
 import json
 import logging
 import math
 import os
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from reachbench.core.errors import UsageError
 from reachbench.core.io import write_text
+from reachbench.reporting.blocks import (Bullets, Figure, Heading, Paragraph, Report,  # noqa: F401
+                                         Table, fmt, to_html, to_markdown)
+from reachbench.evaluation.verify import TERMS
+from reachbench.reporting.rollout_report import rollout_section
 
 log = logging.getLogger(__name__)
 
@@ -30,16 +31,6 @@ BRT_METRICS = ("volume_error_pct", "false_safe_pct", "false_unsafe_pct", "iou",
                "volume_difference_pct")
 BOUND_METRICS = ("bound_certain_error_pct", "bound_certain_error_ucb95_pct",
                  "bound_certain_error_of_set_pct", "bound_set_pct")
-ROLLOUT_METRICS = (
-    ("rollout_marked_safe", "marked safe"), ("rollout_violations", "violations"),
-    ("rollout_start_in_target", "of which at t=0"), ("rollout_violation_rate_pct", "rate %"), ("rollout_violation_ucb_pct", "95 % UCB %"),
-    ("conservatism_pct", "conservatism %"), ("rollout_left_domain_pct", "left box %"),
-    ("rollout_time", "time s"))
-DELTA_METRICS = (
-    ("delta_level", "delta"), ("delta_verified", "verified"), ("delta_rounds", "rounds"),
-    ("delta_samples", "N / round"), ("delta_epsilon", "epsilon"), ("delta_beta", "beta"),
-    ("recovered_safe_volume_pct", "safe volume %"), ("recovered_false_safe_pct", "false-safe %"))
-
 DEFINITIONS = [
     "Volumes are percentages of the domain: every node of the uniform evaluation grid "
     "stands for one equal cell.",
@@ -66,62 +57,6 @@ DEFINITIONS = [
     "until a round has none. Verified: with confidence 1 - beta, at most eps of {V > delta} "
     "is unsafe.",
 ]
-
-
-# -- blocks --------------------------------------------------------------------------------------
-@dataclass
-class Heading:
-    text: str
-    level: int = 2
-
-
-@dataclass
-class Paragraph:
-    text: str
-
-
-@dataclass
-class Bullets:
-    items: list[str]
-
-
-@dataclass
-class Table:
-    headers: list[str]
-    rows: list[list[str]]
-    caption: str = ""
-
-
-@dataclass
-class Figure:
-    path: str  # relative to the run folder
-    caption: str
-
-
-@dataclass
-class Report:
-    title: str
-    blocks: list[Any] = field(default_factory=list)
-
-
-# -- formatting --------------------------------------------------------------------------------
-def fmt(v: Any) -> str:
-    """A number as a table shows it (4 significant digits, integers plain)."""
-    if v is None:
-        return ""
-    if isinstance(v, str):
-        return v
-    try:
-        f = float(v)
-    except (TypeError, ValueError):
-        return str(v)
-    if math.isnan(f):
-        return "–"
-    if f == int(f) and abs(f) < 1e9:
-        return str(int(f))
-    if f != 0 and (abs(f) < 1e-3 or abs(f) >= 1e5):
-        return f"{f:.3e}"
-    return f"{f:.4g}"
 
 
 def _lookup(frame) -> dict[tuple[str, str, str, str], float]:
@@ -176,7 +111,7 @@ def build_report(frame, manifest: Mapping[str, Any], folder: Path) -> Report:
         rep.blocks.append(Table(["solver", f"BRT volume % @ tau={taus[-1]}"], vols))
         for key in members or [ref]:  # a bound's members carry its error bars
             rep.blocks += _reference_error(lookup, key, taus, ev.get("below_resolution"))
-    rep.blocks += _rollout_section(lookup, solvers, ev)
+    rep.blocks += rollout_section(lookup, solvers, ev)
     listed = ev.get("figures") or [  # a folder from before figures were listed: take them all
         {"path": f"figures/{p.name}", "caption": p.stem.replace("_", " ")}
         for p in sorted((Path(folder) / "figures").glob("*.png"))]
@@ -203,7 +138,9 @@ def _headline(lookup, solvers, ref, taus) -> list[Any]:
     rows = []
     for s in solvers:
         get = lambda m, tau="", d="reference": lookup.get((s, m, tau, d))  # noqa: E731
-        k, n = get("rollout_violations"), get("rollout_marked_safe")
+        sense = "avoid" if get("rollout_marked_safe") is not None else "reach"
+        k, n = get(TERMS[sense]["failures"]), get(TERMS[sense]["marked"])
+        rate, ucb = get(TERMS[sense]["rate"]), get(TERMS[sense]["ucb"])
         delta, ok = get("delta_level"), get("delta_verified")
         rows.append([
             s + (" (reference)" if s == ref else ""),
@@ -213,20 +150,20 @@ def _headline(lookup, solvers, ref, taus) -> list[Any]:
               [fmt(get("mse", t, "")), fmt(get("volume_error_pct", t, "")),
                fmt(get("false_safe_pct", t, "")), fmt(get("iou", t, ""))]),
             f"{fmt(k)} / {fmt(n)}" if n is not None else "",
-            f"{fmt(get('rollout_violation_rate_pct'))} ({fmt(get('rollout_violation_ucb_pct'))})"
+            f"{fmt(rate)} ({fmt(ucb)})"
             if n is not None else "",
             fmt(get("conservatism_pct")),
             (f"{fmt(delta)} ({'verified' if ok == 1 else 'not verified'})"
              if delta is not None else ""),
-            fmt(get("recovered_safe_volume_pct")),
+            fmt(get(TERMS[sense]["volume"])),
         ])
     if not rows:
         return []
     return [Heading("Summary"), Table(
         ["solver", *([f"certain errors % @ tau={t} (95 % UCB)"] if bound else
                      [f"MSE @ tau={t}", "BRT volume error %", "false-safe %", "IoU"]),
-         "violations / marked safe", "violation rate % (95 % UCB)", "conservatism %",
-         "delta", "recovered safe volume %"], rows,
+         "failures / marked (avoid: violations / marked safe)", "rate % (95 % UCB)",
+         "conservatism %", "delta", "recovered volume %"], rows,
         caption="Accuracy against the reference at tau = T; rollouts against the reference's "
                 "worst-case disturbance.")]
 
@@ -307,112 +244,6 @@ def _evaluation_set(info) -> str:
     if info.get("kind") == "nodes":
         return f"the grid's {int(info['n']):,} nodes"
     return "the grid's nodes"
-
-
-def _rollout_section(lookup, solvers, ev) -> list[Any]:
-    keys = sorted({(s, d) for (s, m, _, d) in lookup if m == "rollout_marked_safe"},
-                  key=lambda k: (solvers.index(k[0]) if k[0] in solvers else 99, k[1]))
-    if not keys:
-        return []
-    settings = ev.get("settings") or {}
-    out: list[Any] = [Heading("Rollout verification"), Paragraph(
-        f"Closed-loop rollouts over [0, T] with forward Euler, dt = {settings.get('dt')}, from "
-        f"initial states the solver marks safe ({settings.get('sampling')} sampling). Each "
-        "solver steers with its own gradient; the disturbance plays the worst case of the "
-        "value function in brackets. A violation is entering the target within T.")]
-    rows = [[f"{s} [{d}]"] + [fmt(lookup.get((s, m, "", d))) for m, _ in ROLLOUT_METRICS]
-            for s, d in keys]
-    out.append(Table(["controller [disturbance]"] + [h for _, h in ROLLOUT_METRICS], rows))
-    drows = [[f"{s} [{d}]"] + [fmt(lookup.get((s, m, "", d))) for m, _ in DELTA_METRICS]
-             for s, d in keys if (s, "delta_level", "", d) in lookup]
-    if drows:
-        out.append(Paragraph("Scenario-optimisation delta-level recovery (Lin & Bansal): the "
-                             "level beyond which no sampled state violates, and the safe volume "
-                             "{V > delta} it leaves."))
-        out.append(Table(["controller [disturbance]"] + [h for _, h in DELTA_METRICS], drows))
-        lines = []
-        for s, d in keys:
-            delta = lookup.get((s, "delta_level", "", d))
-            if delta is None:
-                continue
-            eps, beta = lookup.get((s, "delta_epsilon", "", d)), lookup.get((s, "delta_beta", "", d))
-            if lookup.get((s, "delta_verified", "", d)) == 1:
-                lines.append(f"{s} [{d}]: with confidence 1 - {fmt(beta)}, at most "
-                             f"{fmt(100 * eps)} % of {{V > {fmt(delta)}}} is unsafe.")
-            else:
-                lines.append(f"{s} [{d}]: no guarantee; violations remained after the last round "
-                             f"(delta {fmt(delta)}).")
-        out.append(Bullets(lines))
-    return out
-
-
-# -- rendering ---------------------------------------------------------------------------------
-def to_markdown(rep: Report) -> str:
-    """The report as GitHub-flavoured Markdown (figures as relative links)."""
-    out = [f"# {rep.title}", ""]
-    for b in rep.blocks:
-        if isinstance(b, Heading):
-            out += ["#" * b.level + " " + b.text, ""]
-        elif isinstance(b, Paragraph):
-            out += [b.text, ""]
-        elif isinstance(b, Bullets):
-            out += [f"- {item}" for item in b.items] + [""]
-        elif isinstance(b, Table):
-            out += [_md_table(b), ""] + ([f"*{b.caption}*", ""] if b.caption else [])
-        elif isinstance(b, Figure):
-            out += [f"![{b.caption}]({b.path})", "", f"*{b.caption}*", ""]
-    return "\n".join(out).rstrip() + "\n"
-
-
-def _md_table(t: Table) -> str:
-    def cell(s: str) -> str:
-        return str(s).replace("|", "\\|")
-
-    heads = [cell(h) or " " for h in t.headers]
-    lines = ["| " + " | ".join(heads) + " |", "|" + "|".join("---" for _ in heads) + "|"]
-    lines += ["| " + " | ".join(cell(c) for c in row) + " |" for row in t.rows]
-    return "\n".join(lines)
-
-
-_CSS = """body{font-family:system-ui,-apple-system,Segoe UI,sans-serif;max-width:1100px;margin:2em auto;
-padding:0 1em;color:#222;line-height:1.45}h1{font-size:1.5em}h2{font-size:1.2em;margin-top:1.6em;
-border-bottom:1px solid #ddd}table{border-collapse:collapse;margin:.6em 0;font-size:.86em}
-td,th{border:1px solid #ccc;padding:.25em .55em;text-align:right}td:first-child,th:first-child
-{text-align:left}th{background:#f4f4f4}figure{margin:1em 0}figure img{max-width:100%}
-figcaption,caption{font-size:.85em;color:#555}caption{caption-side:bottom;text-align:left}code{background:#f4f4f4;padding:0 .2em}"""
-
-
-def _inline(text: str) -> str:
-    """Escape text; `code` spans become <code>."""
-    parts = html.escape(text).split("`")
-    return "".join(f"<code>{p}</code>" if i % 2 else p for i, p in enumerate(parts))
-
-
-def to_html(rep: Report, folder: Path) -> str:
-    """The report as one HTML file with every figure embedded (base64 PNG)."""
-    out = ["<!DOCTYPE html>", '<html lang="en"><head><meta charset="utf-8">',
-           f"<title>{html.escape(rep.title)}</title><style>{_CSS}</style></head><body>",
-           f"<h1>{html.escape(rep.title)}</h1>"]
-    for b in rep.blocks:
-        if isinstance(b, Heading):
-            out.append(f"<h{b.level}>{_inline(b.text)}</h{b.level}>")
-        elif isinstance(b, Paragraph):
-            out.append(f"<p>{_inline(b.text)}</p>")
-        elif isinstance(b, Bullets):
-            out.append("<ul>" + "".join(f"<li>{_inline(i)}</li>" for i in b.items) + "</ul>")
-        elif isinstance(b, Table):
-            head = "".join(f"<th>{html.escape(h)}</th>" for h in b.headers)
-            body = "".join("<tr>" + "".join(f"<td>{html.escape(str(c))}</td>" for c in row)
-                           + "</tr>" for row in b.rows)
-            cap = f"<caption>{_inline(b.caption)}</caption>" if b.caption else ""
-            out.append(f"<table>{cap}<thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>")
-        elif isinstance(b, Figure):
-            data = base64.b64encode((Path(folder) / b.path).read_bytes()).decode("ascii")
-            out.append(f'<figure><img alt="{html.escape(b.caption)}" '
-                       f'src="data:image/png;base64,{data}"><figcaption>'
-                       f"{_inline(b.caption)}</figcaption></figure>")
-    out.append("</body></html>")
-    return "\n".join(out) + "\n"
 
 
 def write_reports(folder: str | os.PathLike, frame, manifest: Mapping[str, Any]) -> tuple[Path, Path]:
