@@ -175,3 +175,11 @@ def test_the_rate_bound_is_the_fastest_pair(game):
     assert game.target_rate_bound() == 1.5
     faster = type(game)(v_e=1.0, v_p=0.25)
     assert faster.target_rate_bound() == 2.0  # the two evaders closing head-on
+
+
+def test_the_closed_form_jacobians_match_central_differences(game, uniform):
+    from reachbench.core.projection import Projection
+
+    x = uniform(game, N, 7)
+    for m in game.pairwise_members():
+        np.testing.assert_allclose(m.jacobian(x), Projection.jacobian(m, x), atol=1e-7)

@@ -14,6 +14,9 @@ import math
 from dataclasses import dataclass
 from typing import ClassVar
 
+import numpy as np
+
+from reachbench.core.projection import Projection
 from reachbench.core.systems.air3d import Air3D
 from reachbench.core.systems.base import Box, param
 from reachbench.core.systems.cooperative import Cooperative3D
@@ -41,6 +44,33 @@ def frame_state(x, viewer: int, other: int, xp):
     dx, dy = x[other] - x[viewer], x[other + 1] - x[viewer + 1]
     c, s = xp.cos(x[viewer + 2]), xp.sin(x[viewer + 2])
     return (c * dx + s * dy, -s * dx + c * dy, _wrap(x[other + 2] - x[viewer + 2]))
+
+
+@dataclass(frozen=True)
+class FrameProjection(Projection):
+    """A :func:`frame_state` map (vehicle ``other`` seen from ``viewer``) with its
+    Jacobian in closed form.
+
+    The generic central differences cost 18 map evaluations a query, most of the time
+    of a rollout that steers with the pairwise bound.
+    """
+
+    viewer: int = EVADER_1
+    other: int = PURSUER
+
+    def jacobian(self, x: np.ndarray) -> np.ndarray:
+        x = np.asarray(x, dtype=np.float64)
+        a, b = self.viewer, self.other
+        dx, dy = x[:, b] - x[:, a], x[:, b + 1] - x[:, a + 1]
+        c, s = np.cos(x[:, a + 2]), np.sin(x[:, a + 2])
+        jac = np.zeros((x.shape[0], 3, x.shape[1]))
+        # r = R(-theta_a) (p_b - p_a): linear in the positions; dr/dtheta_a = (r2, -r1)
+        jac[:, 0, b], jac[:, 0, b + 1], jac[:, 0, a], jac[:, 0, a + 1] = c, s, -c, -s
+        jac[:, 1, b], jac[:, 1, b + 1], jac[:, 1, a], jac[:, 1, a + 1] = -s, c, s, -c
+        jac[:, 0, a + 2] = -s * dx + c * dy
+        jac[:, 1, a + 2] = -c * dx - s * dy
+        jac[:, 2, b + 2], jac[:, 2, a + 2] = 1.0, -1.0
+        return jac
 
 
 @dataclass(frozen=True)
@@ -138,16 +168,16 @@ class Collision9D(DubinsGame):
         """The three maps of the pairwise bound, as
         :class:`~reachbench.core.projection.Projection` objects: evader 1 - pursuer and
         evader 2 - pursuer onto Air3D, evader 1 - evader 2 onto :class:`Cooperative3D`."""
-        from reachbench.core.projection import Projection
-
+        frame = FrameProjection
         air3d, coop = self.pair_systems()
         return (
-            Projection("evader1-pursuer", air3d, self.pursuer_in_evader1,
-                       "the pursuer in evader 1's frame (Air3D)"),
-            Projection("evader2-pursuer", air3d, self.pursuer_in_evader2,
-                       "the pursuer in evader 2's frame (Air3D)"),
-            Projection("evader1-evader2", coop, self.evader2_in_evader1,
-                       "evader 2 in evader 1's frame (both steer apart: cooperative3d)"),
+            frame("evader1-pursuer", air3d, self.pursuer_in_evader1,
+                  "the pursuer in evader 1's frame (Air3D)", EVADER_1, PURSUER),
+            frame("evader2-pursuer", air3d, self.pursuer_in_evader2,
+                  "the pursuer in evader 2's frame (Air3D)", EVADER_2, PURSUER),
+            frame("evader1-evader2", coop, self.evader2_in_evader1,
+                  "evader 2 in evader 1's frame (both steer apart: cooperative3d)",
+                  EVADER_1, EVADER_2),
         )
 
     def bounds(self) -> dict:
