@@ -173,6 +173,7 @@ class EvaluationSettings:
 def validate_options(request) -> None:
     """Reject bad evaluation options before any solver runs (for ``cmd_run``)."""
     settings = EvaluationSettings.from_options(request.options)
+    request.evaluation_times()  # times outside [0, T]
     if settings.rollouts and rollouts_supported(request.system, request.options) is None:
         settings.check_horizon(float(request.times[-1]))
 

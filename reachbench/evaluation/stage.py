@@ -24,7 +24,6 @@ from typing import Any
 
 import numpy as np
 
-from reachbench.core.errors import UsageError
 from reachbench.core.hashing import canonical_json
 from reachbench.evaluation.scoring import score_samples, score_values
 from reachbench.evaluation.sets import choose
@@ -51,7 +50,7 @@ def evaluate_run(ctx) -> None:
                             "set": evaluation_set.to_dict()}
     ctx.manifest["evaluation"] = info
     started = time.perf_counter()
-    times = _eval_times(settings, ctx.request.times)
+    times = ctx.request.evaluation_times()
     info["times"] = list(times)
     for name, vf in ctx.values.items():
         ctx.add_metric(name, "brt_volume_pct", 100.0 * float(np.mean(vf.at(horizon) <= 0)), "%",
@@ -118,20 +117,6 @@ def _score_bound(ctx, reference, bound_model, others, evaluation_set, times, key
     for name in others:
         score_bound(ctx, name, ctx.models[name], bound_model, states, times,
                     bound_model.side, bars)
-
-
-def _eval_times(settings: EvaluationSettings, saved) -> tuple[float, ...]:
-    saved = np.asarray(saved, dtype=float)
-    horizon = float(saved[-1])
-    wanted = settings.times if settings.times is not None else (horizon / 2, horizon)
-    out = []
-    for t in wanted:
-        if not saved[0] - 1e-9 <= t <= horizon + 1e-9:
-            raise UsageError(f"evaluation time {t:g} is outside [0, {horizon:g}]")
-        snapped = float(saved[np.argmin(np.abs(saved - t))])
-        if snapped not in out:
-            out.append(snapped)
-    return tuple(sorted(out))
 
 
 def _reference_error(ctx, reference: str, times, band_width: float) -> list[dict[str, Any]]:

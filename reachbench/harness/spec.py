@@ -83,6 +83,33 @@ class RunSpec:
         """The name of the reference the solvers are scored against (``None``: none)."""
         return self.reference_plan.name if self.reference_plan is not None else None
 
+    def evaluation_times(self) -> tuple[float, ...]:
+        """The saved times the evaluation scores: the ``eval_times`` option (default
+        ``T/2`` and ``T``), each snapped to the nearest saved time.
+
+        A solver without values of its own on the grid (the network) is sampled there at
+        these times only: nothing else reads its grid values.
+
+        Raises
+        ------
+        UsageError
+            For a time outside ``[0, T]``.
+        """
+        saved = np.asarray(self.times, dtype=float)
+        horizon = float(saved[-1])
+        wanted = self.options.get("eval_times")
+        wanted = (horizon / 2, horizon) if wanted is None else tuple(float(t) for t in wanted)
+        out = []
+        for t in wanted:
+            if not saved[0] - 1e-9 <= t <= horizon + 1e-9:
+                raise UsageError(f"evaluation time {t:g} is outside [0, {horizon:g}]")
+            snapped = float(saved[np.argmin(np.abs(saved - t))])
+            if snapped not in out:
+                out.append(snapped)
+        if horizon not in out:  # the BRT volume and the figures are at T
+            out.append(horizon)
+        return tuple(sorted(out))
+
     @classmethod
     def build(cls, system: AbstractSystem, solvers, grid_shape, n_times: int, out,
               **kwargs) -> "RunSpec":

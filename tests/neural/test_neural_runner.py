@@ -47,9 +47,11 @@ def test_run_writes_the_grid_layout_metrics_and_reuses_the_cache(tmp_path):
     vf = ValueFunction.load(folder / "value.npz")
     with np.load(folder / "value.npz") as data:
         assert {"values", "times", "axis0"} <= set(data.files)
-    assert vf.values.shape == (3, 21)
+    # sampled at the scored times only (T/2 and T of the three saved times 0, T/2, T)
+    assert vf.values.shape == (2, 21)
     np.testing.assert_array_equal(vf.grid.axes[0], ctx.request.grid.axes[0])
-    np.testing.assert_array_equal(vf.times, ctx.request.times)
+    np.testing.assert_array_equal(vf.times, ctx.request.evaluation_times())
+    np.testing.assert_array_equal(vf.times, ctx.request.times[1:])
     metrics = _metrics(ctx)
     assert metrics["training_time"] > 0 and np.isfinite(metrics["final_loss"])
     assert metrics["cache_hit"] == 0.0 and metrics["training_steps"] == 40
@@ -96,7 +98,7 @@ def test_a_deepreach_checkpoint_runs_through_the_same_evaluation(tmp_path):
                    checkpoint_format="deepreach", neural_overrides={})
     runner.run(ctx)
     vf = ValueFunction.load(ctx.staging / "neural" / "value.npz")
-    assert vf.values.shape == (3, 9, 9, 9) and np.isfinite(vf.values).all()
+    assert vf.values.shape == (2, 9, 9, 9) and np.isfinite(vf.values).all()  # T/2 and T
     assert "training_time" not in _metrics(ctx)
     reloaded = neural.load_native(ctx.staging / "neural" / "model.pt", system)
     assert reloaded.spec.periodic_encoding == "scale" and reloaded.spec.time_scale == 1.0
@@ -140,8 +142,9 @@ def test_cli_end_to_end_with_the_grid_solver(tmp_path, capsys):
     assert code == 0, capsys.readouterr().err
     grid = ValueFunction.load(out / "grid" / "value.npz")
     net = ValueFunction.load(out / "neural" / "value.npz")
-    assert grid.values.shape == net.values.shape
+    assert grid.values.shape[1:] == net.values.shape[1:]  # the same nodes
     np.testing.assert_array_equal(grid.grid.axes[0], net.grid.axes[0])
+    np.testing.assert_array_equal(net.times, grid.times[1:])  # the scored times T/2, T
     text = (out / "metrics.csv").read_text()
     assert "neural,training_time" in text and "neural,final_loss" in text
 

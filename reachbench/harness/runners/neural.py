@@ -89,7 +89,7 @@ def validate_options(request) -> None:
                          "with --no-cache (drop one of them)")
     if checkpoint is None:
         if _on_grid(request):
-            check_grid_memory(request.grid, len(request.times), config.width)
+            check_grid_memory(request.grid, len(request.evaluation_times()), config.width)
         return
     if opts.get("resume"):
         raise UsageError("--resume continues a training run; it cannot be combined with "
@@ -99,7 +99,7 @@ def validate_options(request) -> None:
                          "--checkpoint (drop one of them)")
     model = _load_checkpoint(request)  # small files: a full load is the honest check
     if _on_grid(request):
-        check_grid_memory(request.grid, len(request.times), model.spec.width)
+        check_grid_memory(request.grid, len(request.evaluation_times()), model.spec.width)
 
 
 def _load_checkpoint(request):
@@ -273,9 +273,9 @@ def run(ctx) -> None:
     if _on_grid(req):
         started = time.perf_counter()
         with torch_threads(opts.get("threads")):
-            vf = nv.on_grid(req.grid, req.times, {"solver": "neural", "projection": nv.project,
-                                                     **_summary(model, info)},
-                            progress=req.progress)
+            # only at the scored times: a 3 x 512 network takes 15 s a time on 101**3
+            meta = {"solver": "neural", "projection": nv.project, **_summary(model, info)}
+            vf = nv.on_grid(req.grid, req.evaluation_times(), meta, progress=req.progress)
         vf.save(folder / "value.npz")
         ctx.add_metric("neural", "grid_eval_time", time.perf_counter() - started, "s")
         ctx.add_metric("neural", "brt_volume_fraction", float((vf.final <= 0).mean()), "fraction")
