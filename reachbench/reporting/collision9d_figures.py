@@ -23,7 +23,7 @@ import numpy as np
 from reachbench.core.systems.collision9d import EVADER_1, EVADER_2, PURSUER, VALIDATION_SLICE
 from reachbench.evaluation.rollouts import DEFAULT_DT, simulate
 from reachbench.evaluation.three_way import region_mask
-from reachbench.reporting.figures import _pyplot, save_figure
+from reachbench.reporting.plotting import _pyplot, save_figure
 
 log = logging.getLogger(__name__)
 

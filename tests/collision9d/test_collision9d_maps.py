@@ -183,3 +183,18 @@ def test_the_closed_form_jacobians_match_central_differences(game, uniform):
     x = uniform(game, N, 7)
     for m in game.pairwise_members():
         np.testing.assert_allclose(m.jacobian(x), Projection.jacobian(m, x), atol=1e-7)
+
+
+def test_recentring_moves_the_situation_into_the_box_and_changes_nothing(game, uniform):
+    x = uniform(game, N, 8)
+    far = x.copy()
+    far[:, [EVADER_1, EVADER_2, PURSUER]] = 0.5 * x[:, [EVADER_1, EVADER_2, PURSUER]] + 3.0
+    ys = [EVADER_1 + 1, EVADER_2 + 1, PURSUER + 1]
+    far[:, ys] = 0.5 * x[:, ys] - 2.5
+    moved = game.recentre(far)
+    assert np.all(np.abs(moved[:, [0, 1, 3, 4, 6, 7]]) <= 0.5 + 1e-12)  # half of the spread
+    np.testing.assert_array_equal(moved[:, [2, 5, 8]], far[:, [2, 5, 8]])
+    np.testing.assert_allclose(game.target(tuple(moved.T), np), game.target(tuple(far.T), np),
+                               atol=1e-12)
+    for m in game.pairwise_members():
+        np.testing.assert_allclose(m.map_states(moved), m.map_states(far), atol=1e-12)

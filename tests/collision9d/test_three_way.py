@@ -141,3 +141,27 @@ def test_the_stage_hook_writes_the_metrics_and_the_caveat(game, bound_value, tmp
     # not a bound reference: nothing to do
     exact = ReferencePlan("grid", "exact", solver="grid")
     assert evaluate_three_way(_ctx(game, {}, exact, tmp_path), T) is None
+
+
+class _Recording(_Marks):
+    """Remembers every state its gradient was asked for."""
+
+    def __init__(self, f, p=None):
+        super().__init__(f, p)
+        self.asked = []
+
+    def gradient(self, x, tau):
+        self.asked.append(np.array(x))
+        return super().gradient(x, tau)
+
+
+def test_the_solver_is_asked_where_its_box_holds_the_vehicles(game, bound_value):
+    """All three vehicles fly out of the box together (straight ahead, side by side):
+    the solver still sees the situation inside its box, and the escape is verified."""
+    solver = _Recording(lambda x: np.full(x.shape[0], -1.0))
+    side_by_side = np.array([[0.5, 0.0, 0.0, 0.5, 0.6, 0.0, 0.5, -0.6, 0.0]])
+    f_own, f_bound, u_own, _ = roll_out_both(game, solver, bound_value, side_by_side,
+                                             horizon=T, dt=0.01)
+    asked = np.concatenate(solver.asked)
+    assert np.abs(asked[:, [0, 1, 3, 4, 6, 7]]).max() <= game.extent  # though x reaches 1.25
+    assert not f_own[0] and not u_own[0]  # straight ahead, parallel: no collision

@@ -138,6 +138,24 @@ class Collision9D(DubinsGame):
         minimum falls no faster than the fastest of its terms."""
         return max(2.0 * self.v_e, self.v_e + self.v_p)
 
+    def recentre(self, x: np.ndarray) -> np.ndarray:
+        """The same situation moved into the domain where it fits: ``(N, 9)`` states with
+        all three vehicles translated together so that the midpoint of their positions'
+        bounding box is the origin.
+
+        The game (dynamics, target, so the value) is invariant under moving all vehicles
+        together, so a value function may be queried there instead of beyond the box;
+        the result lies in the domain whenever the vehicles are within ``2 * extent`` of
+        each other along each axis.
+        """
+        x = np.array(x, dtype=np.float64)
+        for axis in (0, 1):
+            cols = x[:, [EVADER_1 + axis, EVADER_2 + axis, PURSUER + axis]]
+            shift = 0.5 * (cols.min(axis=1) + cols.max(axis=1))
+            for base in (EVADER_1, EVADER_2, PURSUER):
+                x[:, base + axis] -= shift
+        return x
+
     # -- the three pairwise games -----------------------------------------------------
     def pursuer_in_evader1(self, x, xp):
         """Air3D's state of the pair (evader 1, pursuer): the pursuer in evader 1's frame."""
