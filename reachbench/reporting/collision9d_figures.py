@@ -22,7 +22,7 @@ import numpy as np
 
 from reachbench.core.systems.collision9d import EVADER_1, EVADER_2, PURSUER, VALIDATION_SLICE
 from reachbench.evaluation.rollouts import DEFAULT_DT, simulate
-from reachbench.evaluation.three_way import region_mask
+from reachbench.evaluation.three_way import Recentred, region_mask
 from reachbench.reporting.plotting import _pyplot, save_figure
 
 log = logging.getLogger(__name__)
@@ -68,6 +68,8 @@ def choose_starts(system, solver, bound, states, inside, outside, *, horizon: fl
     """
     rng = np.random.default_rng(seed)
     v = np.asarray(solver.value(states, horizon), dtype=float)
+    # as in the three-way test: the solver sees the situation inside its box
+    field = Recentred(solver, system) if callable(getattr(system, "recentre", None)) else solver
     out: dict[str, dict[str, Any]] = {}
     for kind, mask in (("inside", inside), ("outside", outside)):
         idx = np.flatnonzero(mask)
@@ -75,8 +77,8 @@ def choose_starts(system, solver, bound, states, inside, outside, *, horizon: fl
             continue
         idx = rng.permutation(idx)[:candidates]
         x0 = states[idx]
-        f9, t9 = _roll(system, x0, solver, solver, horizon, dt)
-        fp, tp = _roll(system, x0, bound, solver, horizon, dt)
+        f9, t9 = _roll(system, x0, field, field, horizon, dt)
+        fp, tp = _roll(system, x0, bound, field, horizon, dt)
         margin = np.array([np.nanmin(min_pair_distance(system, t)) for t in t9]) - system.beta
         if kind == "inside":
             score = np.where(f9, 0.0, np.inf) - 0.5 * fp + 1e-3 * v[idx]
