@@ -4,7 +4,9 @@ The structure is what the loop body must know at compile time: the dimension,
 the spatial scheme, which entries of ``f0``, ``G_u`` and ``G_d`` are non-zero, the
 players' roles, the clamp and the dissipation variant. Parameter *values* (speeds,
 input bounds, coefficient arrays) stay runtime data, so ``--set omega_max=2`` reuses
-the compiled kernel.
+the compiled kernel. Input bounds that depend on the state are coefficients read per
+node (their ids are structure); constant boxes stay runtime scalars, so their kernels
+are unchanged.
 
 Why generate code: with every axis unrolled, each node's derivatives, Hamiltonian,
 dissipation and update stay in registers and the node loop has a single store,
@@ -45,6 +47,10 @@ class KernelSpec:
     clamp: int  # 0 none, 1 min with l, 2 then max with g
     l_id: int
     g_id: int
+    #: Per input (centre, radius, magnitude) coefficient ids (-1: zero) for a player
+    #: whose bounds depend on the state; empty: runtime scalars ``P`` (constant box).
+    u_nodal: tuple[tuple[int, int, int], ...] = ()
+    d_nodal: tuple[tuple[int, int, int], ...] = ()
 
     def key(self) -> str:
         return hashlib.sha256(repr((CODEGEN_VERSION, self)).encode()).hexdigest()[:16]
@@ -149,7 +155,18 @@ def _c(cid: int) -> str:
     return f"cb[{cid}, kk]"
 
 
-def _player_lines(spec: KernelSpec, matrix, first_param: int, sign: int, tag: str):
+def _bound_terms(nodal, j: int, b: int) -> tuple[str | None, str | None, str | None]:
+    """Source of input ``j``'s centre, radius and magnitude; ``None`` for a zero.
+
+    Constant boxes read the runtime scalars ``P{b}``, ``P{b+1}``, ``P{b+2}``;
+    state-dependent ones the node's coefficients.
+    """
+    if not nodal:
+        return f"P{b}", f"P{b + 1}", f"P{b + 2}"
+    return tuple(_c(cid) if cid >= 0 else None for cid in nodal[j])
+
+
+def _player_lines(spec: KernelSpec, matrix, first_param: int, sign: int, tag: str, nodal=()):
     """Hamiltonian and dissipation lines for one player's inputs."""
     lines, alpha_terms = [], {i: [] for i in range(spec.ndim)}
     n_inputs = len(matrix[0]) if matrix else 0
@@ -158,19 +175,24 @@ def _player_lines(spec: KernelSpec, matrix, first_param: int, sign: int, tag: st
         entries = [(i, matrix[i][j]) for i in range(spec.ndim) if matrix[i][j] >= 0]
         if not entries:
             continue
+        cen, rad, mag = _bound_terms(nodal, j, b)
         s = f"s{tag}{j}"
         lines.append(f"{s} = " + " + ".join(f"{_c(c)} * p{i}" for i, c in entries))
         op = "+" if sign > 0 else "-"
-        lines.append(f"H += P{b} * {s} {op} P{b + 1} * abs({s})")
+        terms = ([f"{cen} * {s}"] if cen else []) + ([f"{op} {rad} * abs({s})"] if rad else [])
+        if terms:
+            lines.append(f"H += {' '.join(terms)}".replace("+= -", "-= "))
         if not spec.local:
-            for i, c in entries:
-                alpha_terms[i].append(f"abs({_c(c)}) * P{b + 2}")
+            if mag:
+                for i, c in entries:
+                    alpha_terms[i].append(f"abs({_c(c)}) * {mag}")
             continue
+        cen, rad = cen or "zero", rad or "zero"
         sr = f"sr{tag}{j}"
         lines.append(f"{sr} = " + " + ".join(f"abs({_c(c)}) * abs(h{i})" for i, c in entries))
-        up, dn = (f"P{b} + P{b + 1}", f"P{b} - P{b + 1}") if sign > 0 else (f"P{b} - P{b + 1}", f"P{b} + P{b + 1}")
-        lines.append(f"ulo = ({up}) if {s} - {sr} > 0 else (({dn}) if {s} + {sr} < 0 else P{b} - P{b + 1})")
-        lines.append(f"uhi = ({up}) if {s} - {sr} > 0 else (({dn}) if {s} + {sr} < 0 else P{b} + P{b + 1})")
+        up, dn = (f"{cen} + {rad}", f"{cen} - {rad}") if sign > 0 else (f"{cen} - {rad}", f"{cen} + {rad}")
+        lines.append(f"ulo = ({up}) if {s} - {sr} > 0 else (({dn}) if {s} + {sr} < 0 else {cen} - {rad})")
+        lines.append(f"uhi = ({up}) if {s} - {sr} > 0 else (({dn}) if {s} + {sr} < 0 else {cen} + {rad})")
         for i, c in entries:
             lines.append(f"ahi{i} += max({_c(c)} * ulo, {_c(c)} * uhi)")
             lines.append(f"alo{i} += min({_c(c)} * ulo, {_c(c)} * uhi)")
@@ -197,8 +219,8 @@ def generate(spec: KernelSpec) -> str:
         for i, c in enumerate(spec.f0):
             init = _c(c) if c >= 0 else "zero"
             body += [f"ahi{i} = {init}", f"alo{i} = {init}"]
-    u_lines, u_alpha = _player_lines(spec, spec.gu, 0, spec.control_sign, "u")
-    d_lines, d_alpha = _player_lines(spec, spec.gd, 3 * n_u, -spec.control_sign, "d")
+    u_lines, u_alpha = _player_lines(spec, spec.gu, 0, spec.control_sign, "u", spec.u_nodal)
+    d_lines, d_alpha = _player_lines(spec, spec.gd, 3 * n_u, -spec.control_sign, "d", spec.d_nodal)
     body += u_lines + d_lines
     diss = []
     for i in range(nd):

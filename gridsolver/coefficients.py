@@ -5,6 +5,9 @@ evaluated with numpy on the *sparse* grid (one broadcastable coordinate vector p
 axis). A coefficient that depends on few axes stays small: Air3D's ``cos(x3)`` is a
 101-vector, not a 101^3 array, so the fused kernel reads it from cache instead of
 memory. Plain ``0.0`` entries and all-zero arrays are structural zeros and skipped.
+Input bounds that depend on the state (a speed limit masking the acceleration) are
+coefficients like any other: the kernels then read each input's centre, radius and
+magnitude per node instead of as runtime scalars.
 """
 
 from __future__ import annotations
@@ -12,6 +15,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+
+from reachbench.core.systems.base import Box
+from reachbench.core.systems.input_bounds import centre_radius, magnitude
 
 
 @dataclass(frozen=True)
@@ -85,10 +91,31 @@ class AffineTables:
     signs: np.ndarray  # (control sign, disturbance sign): +1 maximise, -1 minimise
     l_id: int
     g_id: int  # -1 without obstacle
+    #: Per input (centre, radius, magnitude) coefficient ids (-1: zero) where the
+    #: player's bounds depend on the state; empty: the runtime scalars of u_par/d_par.
+    u_nodal: tuple[tuple[int, int, int], ...] = ()
+    d_nodal: tuple[tuple[int, int, int], ...] = ()
 
 
 def _box_params(box, dtype) -> np.ndarray:
     return np.array([box.center, box.radius, box.magnitude], dtype=dtype).reshape(3, box.dim)
+
+
+def _player_bounds(builder: _StoreBuilder, bounds, box, dtype):
+    """``(params, nodal ids)`` of one player's input bounds on the sparse grid.
+
+    Bounds that come back as plain numbers are the constant box: runtime scalars, as
+    before, so constant boxes compile to the same kernel. Otherwise each input's
+    centre, radius and magnitude become coefficients read per node.
+    """
+    lo, hi = bounds
+    if all(isinstance(v, (int, float)) for v in (*lo, *hi)):
+        return _box_params(Box(lo, hi), dtype), ()
+    nodal = []
+    for a, b in zip(lo, hi):
+        c, r = centre_radius(a, b)
+        nodal.append(tuple(builder.add(v) for v in (c, r, magnitude(a, b, np))))
+    return _box_params(box, dtype), tuple(nodal)
 
 
 def affine_tables(system, grid, dtype, with_obstacle: bool) -> AffineTables:
@@ -106,16 +133,21 @@ def affine_tables(system, grid, dtype, with_obstacle: bool) -> AffineTables:
     l_id = builder.add(system.target(x, np), keep_zero=True)
     g_id = builder.add(system.obstacle(x, np), keep_zero=True) if with_obstacle else -1
     sign_u = system.control_sign
+    u_par, u_nodal = _player_bounds(builder, system.control_bounds(x, np), system.control_box, dtype)
+    d_par, d_nodal = _player_bounds(builder, system.disturbance_bounds(x, np),
+                                    system.disturbance_box, dtype)
     return AffineTables(
         store=builder.build(),
         f0_id=f0_id,
         gu_id=gu_id.reshape(nd, m),
         gd_id=gd_id.reshape(nd, q),
-        u_par=_box_params(system.control_box, dtype),
-        d_par=_box_params(system.disturbance_box, dtype),
+        u_par=u_par,
+        d_par=d_par,
         signs=np.array([sign_u, -sign_u], dtype=dtype),
         l_id=int(l_id),
         g_id=int(g_id),
+        u_nodal=u_nodal,
+        d_nodal=d_nodal,
     )
 
 

@@ -246,6 +246,8 @@ class _Marcher:
             clamp=0,
             l_id=t.l_id,
             g_id=max(t.g_id, 0),
+            u_nodal=t.u_nodal,
+            d_nodal=t.d_nodal,
         )
         # intermediate RK stages do not clamp; the last stage of each step does
         self.kernels = {0: load_kernel(spec), self.clamp: load_kernel(replace(spec, clamp=self.clamp))}

@@ -24,6 +24,8 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any, ClassVar
 
+from reachbench.core.systems.input_bounds import centre_radius, magnitude
+
 Components = tuple  # one entry per axis: an array, a tensor or a float
 
 MODES = ("avoid", "reach")
@@ -276,6 +278,41 @@ class ControlAffineSystem(AbstractSystem):
     def disturbance_matrix(self, x: Components, xp: Any) -> tuple[Components, ...]:
         """``G_d(x)`` as rows (state axes) of entries (disturbances)."""
 
+    # -- input bounds, possibly depending on the state -------------------------------
+    def control_bounds(self, x: Components, xp: Any) -> tuple[Components, Components]:
+        """``(lo, hi)``: the control's bounds at ``x``, one entry per control.
+
+        Default: the constant :attr:`control_box` (plain floats). Override to make
+        them depend on the state (a state limit enforced through its rate input:
+        :func:`~reachbench.core.systems.input_bounds.rate_limited`); they must lie
+        inside :attr:`control_box` at every state, inside the domain or not, as the
+        box is then their hull (:meth:`speed_bound` and samplers use it). Return a
+        plain float for a bound that does not depend on the state: the grid kernels
+        keep those as runtime scalars.
+        """
+        return self.control_box.lo, self.control_box.hi
+
+    def disturbance_bounds(self, x: Components, xp: Any) -> tuple[Components, Components]:
+        """``(lo, hi)`` of the disturbance at ``x``; see :meth:`control_bounds`."""
+        return self.disturbance_box.lo, self.disturbance_box.hi
+
+    @property
+    def has_state_bounds(self) -> bool:
+        """Whether :meth:`control_bounds` or :meth:`disturbance_bounds` is overridden."""
+        cls = type(self)
+        return (cls.control_bounds is not ControlAffineSystem.control_bounds
+                or cls.disturbance_bounds is not ControlAffineSystem.disturbance_bounds)
+
+    def _player(self, which: int, x, xp):
+        """``(centres, radii, matrix, sign)`` of the control (0) or the disturbance (1)."""
+        if which == 0:
+            (lo, hi), matrix, s = self.control_bounds(x, xp), self.control_matrix(x, xp), self.control_sign
+        else:
+            (lo, hi), matrix, s = (self.disturbance_bounds(x, xp), self.disturbance_matrix(x, xp),
+                                   -self.control_sign)
+        pairs = [centre_radius(a, b) for a, b in zip(lo, hi)]
+        return [c for c, _ in pairs], [r for _, r in pairs], matrix, s
+
     # The switching function of input j is s_j = (G^T p)_j; a maximiser plays
     # center + radius * sign(s_j) (the box centre where s_j == 0, as DeepReach does).
     def _switching(self, matrix: tuple[Components, ...], p: Components, m: int) -> list[Any]:
@@ -292,25 +329,22 @@ class ControlAffineSystem(AbstractSystem):
 
     def hamiltonian(self, x, p, xp):
         h = dot(p, self.drift(x, xp))
-        for box, matrix, s in (
-            (self.control_box, self.control_matrix(x, xp), self.control_sign),
-            (self.disturbance_box, self.disturbance_matrix(x, xp), -self.control_sign),
-        ):
-            for sw, c, r in zip(self._switching(matrix, p, box.dim), box.center, box.radius):
+        for which in (0, 1):
+            centres, radii, matrix, s = self._player(which, x, xp)
+            for sw, c, r in zip(self._switching(matrix, p, len(centres)), centres, radii):
                 h = h + sw * c + s * r * abs_(sw, xp)
         return h
 
-    def _optimal(self, box: Box, matrix, p, s: float, xp) -> Components:
-        sw = self._switching(matrix, p, box.dim)
-        return tuple(c + s * r * sign(w, xp) for w, c, r in zip(sw, box.center, box.radius))
+    def _optimal(self, player: int, x, p, xp) -> Components:
+        centres, radii, matrix, s = self._player(player, x, xp)
+        sw = self._switching(matrix, p, len(centres))
+        return tuple(c + s * r * sign(w, xp) for w, c, r in zip(sw, centres, radii))
 
     def optimal_control(self, x, p, xp):
-        return self._optimal(self.control_box, self.control_matrix(x, xp), p, self.control_sign, xp)
+        return self._optimal(0, x, p, xp)
 
     def optimal_disturbance(self, x, p, xp):
-        return self._optimal(
-            self.disturbance_box, self.disturbance_matrix(x, xp), p, -self.control_sign, xp
-        )
+        return self._optimal(1, x, p, xp)
 
     def speed_bound(self) -> float | None:
         """``sqrt(sum_i alpha_i^2)`` when the dissipation bounds do not depend on the state.
@@ -319,14 +353,19 @@ class ControlAffineSystem(AbstractSystem):
         (:meth:`dissipation_bounds`). Evaluated on probe arrays: an entry that comes
         back as a plain number does not depend on the state (the convention of
         these formulas), so the bound holds everywhere; anything else (an array,
-        an error) means "unknown" (``None``).
+        an error) means "unknown" (``None``). With state-dependent input bounds the
+        constant boxes, their hull, stand in for them (a bound at every state).
         """
         import numpy as np
 
         probe = tuple(np.zeros(2) for _ in range(self.state_dim))
         try:
             with np.errstate(all="ignore"):
-                alphas = self.dissipation_bounds(probe, np)
+                if self.has_state_bounds:
+                    alphas = self._alphas(probe, np, self.control_box.magnitude,
+                                          self.disturbance_box.magnitude)
+                else:
+                    alphas = self.dissipation_bounds(probe, np)
         except (TypeError, ValueError):  # a formula branching on the state: not constant
             return None
         if not all(_is_const(a) for a in alphas):
@@ -334,10 +373,14 @@ class ControlAffineSystem(AbstractSystem):
         return math.sqrt(sum(float(a) ** 2 for a in alphas))
 
     def dissipation_bounds(self, x, xp):
+        um = [magnitude(a, b, xp) for a, b in zip(*self.control_bounds(x, xp))]
+        dm = [magnitude(a, b, xp) for a, b in zip(*self.disturbance_bounds(x, xp))]
+        return self._alphas(x, xp, um, dm)
+
+    def _alphas(self, x, xp, um, dm):
         f0 = self.drift(x, xp)
         gu = self.control_matrix(x, xp)
         gd = self.disturbance_matrix(x, xp)
-        um, dm = self.control_box.magnitude, self.disturbance_box.magnitude
         alphas = []
         for i in range(self.state_dim):
             a = abs_(f0[i], xp)

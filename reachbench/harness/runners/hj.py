@@ -75,6 +75,10 @@ def validate_options(request) -> None:
     if not isinstance(system, ControlAffineSystem):
         raise UsageError(f"--solvers {NAME}: {system.name} is not control-affine, and the "
                          "hj_reachability adapter needs drift, control_matrix and disturbance_matrix")
+    if system.has_state_bounds:
+        raise UsageError(f"--solvers {NAME}: {system.name} has input bounds that depend on the "
+                         "state, and hj_reachability's input sets are constant boxes; drop "
+                         f"{NAME} from --solvers")
     _problem(request)
     checks = (("accuracy", "very_high", ACCURACIES), ("dtype", "float64", ("float64", "float32")),
               ("dissipation", "global", ("global",)))

@@ -56,6 +56,9 @@ def hj_dynamics(system) -> Any:
     Entries the system returns as plain numbers (structural zeros, constants) are
     broadcast; a system without controls or disturbances gets an empty box.
     """
+    if system.has_state_bounds:
+        raise ValueError(f"{system.name} has input bounds that depend on the state; "
+                         "hj_reachability's input sets are constant boxes")
     import hj_reachability as hj
     import jax.numpy as jnp
 
