@@ -194,6 +194,20 @@ METRICS: Mapping[str, MetricInfo] = {
     "bound_set_pct": MetricInfo("%", "equal", "volume where the bound decides (beyond its bar)"),
     "reference_error_bar": MetricInfo(
         "", "info", "a bound's own error bar: its members' largest error near the zero level"),
+    # the three-way region beyond an inner bound (evaluation.three_way)
+    "three_way_region_pct": MetricInfo(
+        "%", "info", "volume the solver marks unsafe where the inner bound is above its bar"),
+    "three_way_tested": MetricInfo("count", "info", "region states rolled out"),
+    "three_way_consistent_pct": MetricInfo(
+        "%", "higher", "tested states forced into a failure against both control strategies"),
+    "three_way_escaped_pct": MetricInfo(
+        "%", "lower", "tested states some control strategy escapes from (verified)"),
+    "three_way_escaped_own_pct": MetricInfo(
+        "%", "lower", "tested states the solver's own controller escapes from (verified)"),
+    "three_way_escaped_bound_pct": MetricInfo(
+        "%", "info", "tested states the bound's controller escapes from (verified)"),
+    "three_way_unverified_pct": MetricInfo(
+        "%", "lower", "tested states escaped only after leaving the disturbance field's box"),
     # written by the grid runner
     "solve_time": MetricInfo("s", "info", "grid solve wall time (0 work on a cache hit)"),
     "cache_hit": MetricInfo("bool", "info", "the ground truth came from the cache"),

@@ -57,6 +57,8 @@ def evaluate_run(ctx) -> None:
                        tau=horizon)
     plan = ctx.request.reference_plan
     low_keys = [k for k in ctx.low_values if k == reference or k.startswith(f"{reference}/")]
+    if evaluation_set.kind == "samples":
+        _sampled_volumes(ctx, evaluation_set, horizon)
     if ref_model is None:
         ctx.note("evaluation: no reference in this run; value and BRT errors skipped")
     elif plan is not None and plan.kind == "bounds":
@@ -76,6 +78,12 @@ def evaluate_run(ctx) -> None:
         info["below_resolution"] = [f for k in checked
                                     for f in _reference_error(ctx, k, times, settings.band_width)]
     reason = rollouts_supported(ctx.system, ctx.request.options)
+    if plan is not None and plan.kind == "bounds" and settings.rollouts and not reason:
+        from reachbench.evaluation.three_way import evaluate_three_way
+
+        three_way = evaluate_three_way(ctx, horizon, seed=settings.seed, dt=settings.dt)
+        if three_way is not None:
+            info["three_way"] = three_way
     if not settings.rollouts:
         ctx.note("evaluation: rollouts switched off")
     elif reason:
@@ -99,6 +107,22 @@ def _disturbances(choice: str, is_reference: bool, have_reference: bool) -> list
     if choice == "own" and is_reference:
         return ["reference"]  # the reference's own field is the reference
     return [choice]
+
+
+def _sampled_volumes(ctx, evaluation_set, horizon: float) -> None:
+    """``brt_volume_pct`` of every model without grid values, from the sampled set."""
+    from reachbench.evaluation.sets import share_interval
+
+    states = evaluation_set.states(ctx.system)
+    for name, model in ctx.models.items():
+        if name in ctx.values:
+            continue
+        v = np.asarray(model.value(states, horizon), dtype=float)
+        k, n = int(np.sum(v <= 0)), int(np.sum(np.isfinite(v)))
+        lo, hi = share_interval(k, n) if n else (float("nan"),) * 2
+        ctx.add_metric(name, "brt_volume_pct", 100.0 * k / n if n else float("nan"), "%",
+                       tau=horizon, details=canonical_json({"states": n, "set": "samples",
+                                                            "ci95_pct": [100 * lo, 100 * hi]}))
 
 
 def _score_bound(ctx, reference, bound_model, others, evaluation_set, times, keys,

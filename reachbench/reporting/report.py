@@ -30,7 +30,10 @@ VALUE_METRICS = ("mse", "mae", "max_error", "band_mse", "band_mae", "band_max_er
 BRT_METRICS = ("volume_error_pct", "false_safe_pct", "false_unsafe_pct", "iou",
                "volume_difference_pct")
 BOUND_METRICS = ("bound_certain_error_pct", "bound_certain_error_ucb95_pct",
-                 "bound_certain_error_of_set_pct", "bound_set_pct")
+                 "bound_certain_error_of_set_pct", "bound_set_pct", "three_way_region_pct",
+                 "three_way_tested", "three_way_consistent_pct", "three_way_escaped_pct",
+                 "three_way_escaped_own_pct", "three_way_escaped_bound_pct",
+                 "three_way_unverified_pct")
 DEFINITIONS = [
     "Volumes are percentages of the domain: every node of the uniform evaluation grid "
     "stands for one equal cell.",
@@ -109,7 +112,18 @@ def build_report(frame, manifest: Mapping[str, Any], folder: Path) -> Report:
         rep.blocks.append(Table(headers, rows))
         vols = [[s, fmt(lookup.get((s, "brt_volume_pct", taus[-1], "")))] for s in solvers]
         rep.blocks.append(Table(["solver", f"BRT volume % @ tau={taus[-1]}"], vols))
+        if ev.get("three_way"):
+            rep.blocks.append(Paragraph(
+                "Three-way region: states a solver marks unsafe where the inner bound is above "
+                "its error bar, rolled out with the solver's and the bound's controller against "
+                f"the solver's disturbance. Note: {ev['three_way'].get('caveat', '')}."))
+        shown: dict[tuple, str] = {}
         for key in members or [ref]:  # a bound's members carry its error bars
+            own = tuple(lookup.get((key, m, t, "")) for m in REFERENCE_ERROR for t in taus)
+            if own in shown and any(v is not None for v in own):  # the same low solve
+                rep.blocks.append(Paragraph(f"{key}: the same low solve as {shown[own]}."))
+                continue
+            shown[own] = key
             rep.blocks += _reference_error(lookup, key, taus, ev.get("below_resolution"))
     rep.blocks += rollout_section(lookup, solvers, ev)
     listed = ev.get("figures") or [  # a folder from before figures were listed: take them all
@@ -176,7 +190,8 @@ def _setup(manifest, ev) -> list[Any]:
     timings = manifest.get("timings") or {}
     rows = [
         ["system", f"{system.get('name', '?')} ({params})"],
-        ["grid", " x ".join(map(str, grid.get("shape", []))) +
+        ["grid" if (ev.get("set") or {}).get("kind") != "samples" else "grid (figure slices)",
+         " x ".join(map(str, grid.get("shape", []))) +
          (f" on [{', '.join(fmt(v) for v in grid.get('lo', []))}] to "
           f"[{', '.join(fmt(v) for v in grid.get('hi', []))}]" if grid else "")],
         ["saved times", f"{len(manifest.get('times', []))} from 0 to "

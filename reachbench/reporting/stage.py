@@ -25,12 +25,23 @@ def report_run(ctx) -> None:
                                      title=name)
         info["figures"] = figures.run_figures(ctx.staging, ctx.system, ctx.values, ctx.models,
                                               ctx.request.reference, ctx.manifest)
+        for extra in _case_study_figures():  # each decides whether the run is its case
+            info["figures"] += extra(ctx.staging, ctx.system, ctx.models, ctx.request.reference,
+                                     ctx.manifest)
     except Exception:  # a figure must never cost the user a finished run
         log.exception("figures failed; the run folder has the numbers without them")
         ctx.note("reporting: figures failed (see the log); numbers are complete")
     info["notes"] = list(ctx.notes)
     write_manifest(ctx)
     report.rebuild(ctx.staging)
+
+
+def _case_study_figures():
+    """The paper's case-study figures: ``(folder, system, models, reference, manifest) ->
+    [{path, caption}]``, an empty list when the run is not their case."""
+    from reachbench.reporting import collision9d_figures
+
+    return (collision9d_figures.run_figures,)
 
 
 STAGE = Stage("reporting", report_run, after_tables=True)
