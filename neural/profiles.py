@@ -49,7 +49,16 @@ PROFILES: dict[str, TrainingConfig] = {
 #: profile tuned on Air3D is a poor fit for a 9-D game. Each entry is measured (the
 #: benchmark that chose it is named beside it); a profile without an entry for a
 #: system is used as it is.
-SYSTEM_PROFILES: dict[tuple[str, str], dict] = {}
+SYSTEM_PROFILES: dict[tuple[str, str], dict] = {
+    # The 10-D narrow passage (issue 12): quick's 3 x 128 net and loss with 8k points and
+    # 16k steps, sized by a timing (0.17 s CPU a step on one thread, 100 steps, machine
+    # loaded 10 deep): about 45 minutes on one idle thread, within the 60-minute budget on
+    # two. Its accuracy is not measured yet (see /work/notes/issue12-docs.md).
+    ("quick", "narrowpassage10d"): {"points": 8000, "steps": 16000},
+    # The paper's schedule for Sec. V-D (60k pretraining + 100k, 3 x 512): a GPU job
+    # (the paper reports 25 hours).
+    ("paper", "narrowpassage10d"): {"pretrain_steps": 60000, "steps": 100000},
+}
 
 
 def resolve(profile: str, overrides: Mapping[str, str] | None = None,
