@@ -39,13 +39,14 @@ class NestedValue:
         self._hi = np.array([gi.hi[k] - margin[k] for k in axes])
         self._axes = axes
 
-    def _use_inner(self, x: np.ndarray) -> np.ndarray:
+    def use_inner(self, x: np.ndarray) -> np.ndarray:
+        """Rows of ``x`` the inner (fine) solution answers."""
         y = x[:, self._axes]
         return np.all((y >= self._lo) & (y <= self._hi), axis=1)
 
     def _pick(self, method: str, x, tau, outside):
         x = np.asarray(x, dtype=float)
-        inside = self._use_inner(x)
+        inside = self.use_inner(x)
         first = getattr(self.outer, method)(x[:1], tau, outside=outside)
         out = np.empty((x.shape[0],) + first.shape[1:], dtype=float)
         for mask, vf in ((inside, self.inner), (~inside, self.outer)):

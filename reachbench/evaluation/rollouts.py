@@ -84,11 +84,42 @@ class GridGradient:
         return self.vf.value(x, tau, outside="clamp")
 
 
+class NestedGradient:
+    """:class:`~reachbench.core.nested.NestedValue` with the fused kernel on both grids."""
+
+    def __init__(self, nested) -> None:
+        self.nested = nested
+        self.inner, self.outer = GridGradient(nested.inner), GridGradient(nested.outer)
+        self.vf = nested.vf
+        self.extrapolated = nested.extrapolated
+
+    def gradient(self, x: np.ndarray, tau: float, inner=None) -> np.ndarray:
+        """``inner``: the inner grid's gradient at ``x`` if the caller has it already (the
+        grid's own controller: inside the inner box its query is ``x`` itself)."""
+        x = np.asarray(x, dtype=np.float64)
+        inside = self.nested.use_inner(x)
+        out = np.empty_like(x)
+        if inner is not None:
+            out[inside] = inner[inside]
+        elif inside.any():
+            out[inside] = self.inner.gradient(x[inside], tau)
+        if not inside.all():
+            out[~inside] = self.outer.gradient(x[~inside], tau)
+        return out
+
+    def value(self, x: np.ndarray, tau: float) -> np.ndarray:
+        return self.nested.value(x, tau)
+
+
 def gradient_field(model: Any) -> Any:
-    """A fast gradient source for ``model``: :class:`GridGradient` for value functions."""
+    """A fast gradient source for ``model``: the fused kernel for grid value functions
+    (:class:`GridGradient`, :class:`NestedGradient`), else the model itself."""
+    from reachbench.core.nested import NestedValue
     from reachbench.core.value import ValueFunction
 
-    return GridGradient(model) if isinstance(model, ValueFunction) else model
+    if isinstance(model, ValueFunction):
+        return GridGradient(model)
+    return NestedGradient(model) if isinstance(model, NestedValue) else model
 
 
 def wrap(system, x: np.ndarray) -> np.ndarray:
@@ -271,6 +302,9 @@ def _simulate_chunk(system, x, controller, disturbance, rules, early_stop, horiz
         p_u = controller.gradient(query, tau)
         if disturbance is controller and rules.same_box:
             p_d = p_u
+        elif isinstance(disturbance, NestedGradient) and \
+                disturbance.inner.vf is getattr(controller, "vf", None):
+            p_d = disturbance.gradient(x, tau, inner=p_u)
         else:
             p_d = disturbance.gradient(query if rules.same_box else rules.field_query(x), tau)
         xs = tuple(x.T)

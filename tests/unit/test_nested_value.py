@@ -33,3 +33,23 @@ def test_the_inner_solution_answers_inside_and_the_outer_one_elsewhere():
 def test_an_outer_box_that_does_not_hold_the_inner_one_is_refused():
     with pytest.raises(ValueError, match="does not hold"):
         NestedValue(_field(2.0, 21, 0.0), _field(1.0, 21, 0.0))
+
+
+def test_the_rollouts_fast_gradient_is_the_nested_gradient():
+    from reachbench.evaluation.rollouts import NestedGradient, gradient_field
+
+    rng = np.random.default_rng(0)
+    inner, outer = _field(1.0, 21, 0.0), _field(2.0, 21, 10.0)
+    inner = ValueFunction(inner.values + rng.normal(size=inner.values.shape) * 0.1,
+                          inner.times, inner.grid)
+    nested = NestedValue(inner, outer)
+    fast = gradient_field(nested)
+    assert isinstance(fast, NestedGradient)
+    x = np.column_stack([rng.uniform(-2, 2, 500), rng.uniform(-np.pi, np.pi, 500)])
+    np.testing.assert_allclose(fast.gradient(x, 0.7), nested.gradient(x, 0.7), atol=1e-12)
+    # the controller's own gradient reused inside the inner box
+    query = x.copy()
+    query[:, 0] = np.clip(query[:, 0], -1, 1)  # the controller's query: clamped to its box
+    own = gradient_field(inner).gradient(query, 0.7)
+    np.testing.assert_allclose(fast.gradient(x, 0.7, inner=own), nested.gradient(x, 0.7),
+                               atol=1e-12)
