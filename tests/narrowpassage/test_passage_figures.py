@@ -6,22 +6,9 @@ from reachbench.core.systems import make_system
 from reachbench.reporting import passage_figures
 
 
-class _Field:
-    """A synthetic value model ``V = a . x + b`` (a trained network in a real run)."""
-
-    def __init__(self, a, b):
-        self.a, self.b = np.asarray(a, float), float(b)
-
-    def value(self, x, tau):
-        return np.asarray(x) @ self.a + self.b
-
-    def gradient(self, x, tau):
-        return np.broadcast_to(self.a, np.asarray(x).shape).copy()
-
-
-def test_figure4_is_written_with_its_outcomes(tmp_path):
+def test_figure4_is_written_with_its_outcomes(tmp_path, linear_field):
     system = make_system("narrowpassage10d")
-    field = _Field(np.eye(10)[6] * -1.0, 1.35)  # near the boundary while car 2 is below y = 1.45
+    field = linear_field(np.eye(10)[6] * -1.0, 1.35)  # near the boundary while car 2 is below y = 1.45
     manifest = {}
     figs = passage_figures.run_figures(tmp_path, system, {"neural": field}, "single-car", manifest)
     assert figs and (tmp_path / figs[0]["path"]).stat().st_size > 10_000

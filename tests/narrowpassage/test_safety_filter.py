@@ -7,19 +7,6 @@ from reachbench.core.systems import make_system
 from reachbench.evaluation.safety_filter import filter_active, scenario_study, simulate_filtered
 
 
-class _Field:
-    """A synthetic value model: ``V(x) = a . x + b`` (its gradient is ``a``)."""
-
-    def __init__(self, a, b):
-        self.a, self.b = np.asarray(a, float), float(b)
-
-    def value(self, x, tau):
-        return np.asarray(x) @ self.a + self.b
-
-    def gradient(self, x, tau):
-        return np.broadcast_to(self.a, np.asarray(x).shape).copy()
-
-
 @pytest.fixture(scope="module")
 def joint():
     return make_system("narrowpassage10d")
@@ -30,10 +17,10 @@ def _starts():
                      [-5, -1.2, 0.1, 3, 0.1, 5, 1.2, 3.0, 5, -0.1]], float)
 
 
-def test_far_from_the_boundary_the_filter_never_changes_the_input(joint):
+def test_far_from_the_boundary_the_filter_never_changes_the_input(joint, linear_field):
     x0 = _starts()
     plain = simulate_filtered(joint, x0, None, duration=1.0, record=[0, 1], stop_when_decided=False)
-    deep = _Field(np.zeros(10), -10.0)  # V = -10 everywhere: deep inside the feasible set
+    deep = linear_field(np.zeros(10), -10.0)  # V = -10 everywhere: deep inside the feasible set
     kept = simulate_filtered(joint, x0, deep, duration=1.0, margin=0.5, record=[0, 1],
                              stop_when_decided=False)
     np.testing.assert_array_equal(kept.trajectories, plain.trajectories)
@@ -41,10 +28,10 @@ def test_far_from_the_boundary_the_filter_never_changes_the_input(joint):
     assert kept.interventions.sum() == 0 and not kept.overridden.any()
 
 
-def test_near_the_boundary_it_plays_the_optimal_input(joint):
+def test_near_the_boundary_it_plays_the_optimal_input(joint, linear_field):
     x0 = _starts()
     rng = np.random.default_rng(0)
-    field = _Field(rng.normal(size=10), 0.0)
+    field = linear_field(rng.normal(size=10), 0.0)
     res = simulate_filtered(joint, x0, field, duration=0.5, margin=0.1, record=[0, 1],
                             stop_when_decided=False)
     steps = res.inputs.shape[1]
@@ -61,9 +48,9 @@ def test_near_the_boundary_it_plays_the_optimal_input(joint):
     assert res.overridden.any() and not res.overridden.all()  # both branches exercised
 
 
-def test_only_the_filtered_inputs_are_overridden(joint):
+def test_only_the_filtered_inputs_are_overridden(joint, linear_field):
     x0 = _starts()
-    always = _Field(np.ones(10), 100.0)  # V > 0 everywhere: the filter always acts
+    always = linear_field(np.ones(10), 100.0)  # V > 0 everywhere: the filter always acts
     res = simulate_filtered(joint, x0, always, duration=0.25, filtered=[False, False, True, True],
                             record=[0, 1], stop_when_decided=False)
     for r in range(2):
@@ -85,10 +72,10 @@ def test_nominal_cars_collide_head_on_and_each_alone_passes(joint):
     assert alone.reached[0] and not alone.collided[0]
 
 
-def test_scenario_study_counts(joint):
+def test_scenario_study_counts(joint, linear_field):
     rng = np.random.default_rng(1)
     # "feasible" = car 1 left of x = -3: a synthetic set, the counts must add up
-    field = _Field(np.eye(10)[0], 3.0)
+    field = linear_field(np.eye(10)[0], 3.0)
     out = scenario_study(joint, field, samples=400, rng=rng, duration=0.5, margin=0.2)
     assert out["feasible"] == out["nominal"]["scenarios"] == out["filtered_all"]["scenarios"]
     assert out["filtered"]["scenarios"] == out["nominal"]["collisions"]
