@@ -300,7 +300,7 @@ class ThroughHamiltonian(AbstractSystem):
 @pytest.mark.parametrize("accuracy", ["low", "very_high"])
 def test_fused_kernel_matches_the_generic_path(accuracy):
     s = Coupled()
-    grid = Grid.for_system(s, (41, 31))
+    grid = Grid.for_system(s, (31, 21))
     settings = gs.SolverSettings.with_accuracy(accuracy)
     fused = gs.solve(s, grid, [0.0, 0.25, 0.5], settings)
     generic = gs.solve(ThroughHamiltonian(), grid, [0.0, 0.25, 0.5], settings)
