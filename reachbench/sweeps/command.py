@@ -23,7 +23,9 @@ EPILOG = """examples:
 
 Rerunning a sweep into the same folder skips the cells that finished (resume after a
 kill) and runs the rest. Needs dask: pip install 'reachbench[sweeps]'.
-exit status: 0 every cell finished, 1 some cell failed (see cells.csv), 2 bad input.
+--report-only rebuilds the report from the cells finished so far (of a sweep still
+running, or stopped). exit status: 0 every cell finished, 1 some cell failed (see
+cells.csv), 2 bad input.
 """
 
 
@@ -50,6 +52,9 @@ def add_parser(sub) -> None:
                         "./results)")
     p.add_argument("--dry-run", action="store_true",
                    help="check the spec and list the cells and their state; run nothing")
+    p.add_argument("--report-only", action="store_true",
+                   help="rebuild the tables, figures and report from the cells finished so "
+                        "far (the others are listed as pending); run nothing")
 
 
 def check_sweep_out(out: Path, results: Path) -> bool:
@@ -93,7 +98,7 @@ def cmd_sweep(args, command) -> int:
     from reachbench.sweeps import cells, engine
     from reachbench.sweeps.spec import load
 
-    if not args.dry_run:
+    if not (args.dry_run or args.report_only):
         engine.require_dask()
     workers = engine.check_workers(args.workers, args.scheduler)
     spec = load(args.spec)
@@ -107,6 +112,18 @@ def cmd_sweep(args, command) -> int:
         print(f"{len(planned)} cells, {sum(p.finished for p in planned)} finished; "
               f"sweep folder {out}")
         return 0
+    from reachbench.sweeps.report import write_outputs
+
+    if args.report_only:
+        if not resumed:
+            raise UsageError(f"--out {out}: holds no sweep yet; run the sweep first")
+        done = [engine.CellResult(p.cell.name, "skipped" if p.finished else "pending",
+                                  out=str(p.request.out)) for p in planned]
+        written = write_outputs(out, spec, done)
+        print(written["summary"])
+        print(f"\n{written['finished']} of {len(done)} cells finished; report: "
+              f"{out / 'report.html'}")
+        return 0
     out.mkdir(parents=True, exist_ok=True)
     now = _dt.datetime.now().isoformat(timespec="seconds")
     write_json(out / "sweep.json", {"kind": SWEEP_KIND, "name": spec.name,
@@ -114,8 +131,6 @@ def cmd_sweep(args, command) -> int:
                                     "cells": [p.cell.name for p in planned], "updated": now})
     if resumed:
         print(f"resuming the sweep in {out}", file=sys.stderr)
-    from reachbench.sweeps.report import write_outputs
-
     done = engine.run(planned, out, scheduler=args.scheduler, workers=workers,
                       bar=sys.stderr.isatty() and not getattr(args, "quiet", False))
     written = write_outputs(out, spec, done)

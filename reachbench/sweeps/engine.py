@@ -39,7 +39,8 @@ MAX_WORKERS = 1024
 
 @dataclass
 class CellResult:
-    """What became of one cell: ``finished``, ``skipped`` (finished earlier) or ``failed``."""
+    """What became of one cell: ``finished``, ``skipped`` (finished earlier), ``failed``, or
+    ``pending`` (not run yet: ``reachbench sweep --report-only``)."""
 
     name: str
     status: str

@@ -125,6 +125,10 @@ def _blocks(spec: SweepSpec, status, records, figures, reference) -> list[Any]:
     if len(failed):
         blocks.append(Paragraph(f"{len(failed)} cell(s) failed; a rerun of the sweep runs them "
                                 "again (finished cells are skipped)."))
+    pending = int((status["status"] == "pending").sum())
+    if pending:
+        blocks.append(Paragraph(f"{pending} cell(s) not run yet: this report covers the "
+                                "finished ones; rerun the sweep to run the rest."))
     blocks.append(Table(["cell", "status", "seconds", "error"],
                         [[r.cell, r.status, fmt(r.seconds) if r.status == "finished" else "",
                           r.error] for r in status.itertuples()],

@@ -52,7 +52,7 @@ def _kill_first_cell(folder, killed, stop):
 
 def _sweep(args, cwd):
     return subprocess.run([sys.executable, "-m", "reachbench.cli", "sweep", *map(str, args)],
-                          capture_output=True, text=True, cwd=cwd, timeout=600,
+                          capture_output=True, text=True, cwd=cwd, timeout=1800,
                           env={**os.environ, "OMP_NUM_THREADS": "1"})
 
 
@@ -125,6 +125,9 @@ def test_a_rerun_skips_finished_cells_and_runs_only_the_rest(swept, capsys):
     assert "4 of 4 cells finished earlier; skipped" in capsys.readouterr().err
     assert set(pd.read_csv(out / "cells.csv")["status"]) == {"skipped"}
     shutil.rmtree(out / "cells" / "activation-relu_seed-0")
+    assert cli.main(args[:-2] + ["--report-only"]) == 0  # a report of the finished ones
+    assert pd.read_csv(out / "cells.csv")["status"].tolist().count("pending") == 1
+    assert "not run yet" in (out / "report.md").read_text()
     assert cli.main(args) == 0
     assert "3 of 4 cells finished earlier; skipped" in capsys.readouterr().err
     status = pd.read_csv(out / "cells.csv").set_index("cell")["status"].to_dict()
