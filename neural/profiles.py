@@ -50,6 +50,11 @@ PROFILES: dict[str, TrainingConfig] = {
 #: benchmark that chose it is named beside it); a profile without an entry for a
 #: system is used as it is.
 SYSTEM_PROFILES: dict[tuple[str, str], dict] = {
+    # The three-vehicle game (DeepReach Sec. V-C): the paper's schedule, 60k pretraining
+    # + 100k curriculum steps, "training hyperparameters same as Sec. V-A" (the paper
+    # profile's 3 x 512 net and 65k points). Taken from the paper, not tuned here (a GPU
+    # job; the paper reports 20 hours).
+    ("paper", "collision9d"): {"pretrain_steps": 60000, "steps": 100000},
     # The 10-D narrow passage (issue 12): quick's 3 x 128 net and loss with 8k points and
     # 16k steps, sized by a timing (0.17 s CPU a step on one thread, 100 steps, machine
     # loaded 10 deep): about 45 minutes on one idle thread, within the 60-minute budget on
