@@ -111,6 +111,9 @@ class AbstractSystem(abc.ABC):
     periodic_axes: ClassVar[tuple[int, ...]] = ()
     #: Values of the axes held fixed in the default 2-D figure (axis -> value).
     plot_slice: ClassVar[Mapping[int, float]] = {}
+    #: Multi-vehicle systems: each vehicle's name and its (x, y) position axes; rollout
+    #: figures then draw one path per vehicle in the shared plane.
+    vehicles: ClassVar[Mapping[str, tuple[int, int]]] = {}
     mode: str  # "avoid" or "reach"; a ClassVar or a parameter field
     horizon: float  # default time horizon T (a parameter field)
 

@@ -91,6 +91,7 @@ class Collision9D(DubinsGame):
     axis_names: ClassVar[tuple[str, ...]] = tuple(f"x{i}" for i in range(1, 10))
     periodic_axes: ClassVar[tuple[int, ...]] = (2, 5, 8)
     plot_slice: ClassVar = VALIDATION_SLICE
+    vehicles: ClassVar = {"evader 1": (0, 1), "evader 2": (3, 4), "pursuer": (6, 7)}
     mode: ClassVar[str] = "avoid"
 
     v_e: float = param(0.75, "speed of both evaders [m/s]")
