@@ -63,8 +63,9 @@ def choose_starts(system, solver, bound, states, inside, outside, *, horizon: fl
 
     ``inside``: the region state whose 9-D rollout collides (preferring one that the
     pairwise controller also fails from, then the deepest in the solver's BRT);
-    ``outside``: a state next to the region, marked safe by both, whose 9-D rollout
-    escapes by the smallest margin. Up to ``candidates`` states of each kind are tried.
+    ``outside``: a state next to the region (or, without one, next to the solver's BRT),
+    marked safe by both, whose 9-D rollout escapes by the smallest margin. Up to
+    ``candidates`` states of each kind are tried.
     """
     rng = np.random.default_rng(seed)
     v = np.asarray(solver.value(states, horizon), dtype=float)
@@ -140,8 +141,8 @@ def _draw_trajectories(ax, system, start, kind, horizon, dt):
                  f"{verdict[start['collides_9d']]} (solid); pairwise: "
                  f"{verdict[start['collides_pairwise']]} (dashed)", fontsize=7)
     ax.set_aspect("equal")
-    ax.legend(fontsize=6, loc="lower left")
-    inset = ax.inset_axes([0.6, 0.68, 0.38, 0.3])
+    ax.legend(fontsize=6, loc="upper left")
+    inset = ax.inset_axes([0.6, 0.05, 0.38, 0.3])
     for key, style in (("trajectory_9d", "-"), ("trajectory_pairwise", "--")):
         d = min_pair_distance(system, start[key])
         inset.plot(dt * np.arange(d.size), d, style, color="0.4", lw=1.0)
@@ -183,7 +184,9 @@ def figure3(system, solver, bound, path, *, horizon: float, error_bar: float = 0
     b = np.asarray(bound.value(flat, horizon), dtype=float).reshape(axis.size, axis.size)
     union = b <= 0
     pink = region_mask(v, b, error_bar)
-    near = _dilate(pink, 2) & ~pink & (v > 0) & (b > 0)
+    # just outside the pink region; on a slice without one, just outside the solver's BRT
+    # (the evaders barely escape either way)
+    near = _dilate(pink if pink.any() else v <= 0, 2) & ~pink & (v > 0) & (b > 0)
     starts = choose_starts(system, solver, bound, flat, pink.ravel(), near.ravel(),
                            horizon=horizon, dt=dt, candidates=candidates)
     plt = _pyplot()

@@ -63,3 +63,13 @@ def test_the_run_hook_draws_only_for_the_9d_game_against_an_inner_bound(game, bo
     assert run_figures(tmp_path, make_system("air3d"), models, "pairwise", {}) == []
     assert run_figures(tmp_path, game, {"net": models["net"]}, "net", {}) == []
     assert run_figures(tmp_path, game, {"pairwise": bound_value}, "pairwise", {}) == []
+
+
+def test_without_a_pink_region_the_outside_start_borders_the_solvers_brt(game, bound_value,
+                                                                        tmp_path):
+    solver = _Shifted(bound_value, -0.05)  # claims less than the bound: no three-way region
+    shown = figure3(game, solver, bound_value, tmp_path / "fig.png", horizon=T, n=21,
+                    candidates=3, dt=0.05)
+    assert shown["three_way_pct"] == 0 and "inside" not in shown["starts"]
+    outside = shown["starts"]["outside"]
+    assert 0 < outside["value"] < 0.5 and not outside["collides_9d"]
