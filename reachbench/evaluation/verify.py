@@ -127,7 +127,10 @@ def verify_solver(ctx, name: str, disturbance: str, settings: EvaluationSettings
                    **scope, details=canonical_json({"early_stop": "target rate bound",
                                            "rate_bound": system.target_rate_bound()}))
     ctx.add_metric(name, "rollout_time", elapsed, "s", **scope)
-    if ref_model is not None and name != reference and disturbance == "reference":
+    # A bound proves one side only: its "V > 0" is no proof of safety, so no conservatism.
+    exact = getattr(ctx.request, "reference_plan", None) is None or \
+        ctx.request.reference_plan.kind != "bounds"
+    if ref_model is not None and name != reference and disturbance == "reference" and exact:
         cons = _conservatism(model, ref_model, drawn, horizon, sense)
         truth = "reference V > 0" if sense == "avoid" else "reference V <= 0"
         ctx.add_metric(name, "conservatism_pct", cons, "%", **scope,

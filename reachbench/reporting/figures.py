@@ -69,7 +69,8 @@ def _slices(vfs, system, tau):
     return fixed, free, axes, {k: v.value(states, tau, outside="clamp") for k, v in vfs.items()}
 
 
-def _overlay(ax, axes, ref, app, free, grid, names):
+def _overlay(ax, axes, ref, app, free, grid, names,
+             labels=("both BRTs", "false-safe", "false-unsafe")):
     from matplotlib.colors import ListedColormap
     from matplotlib.patches import Patch
 
@@ -82,36 +83,36 @@ def _overlay(ax, axes, ref, app, free, grid, names):
     ax.set_xlabel(names[free[0]])
     ax.set_ylabel(names[free[1]])
     ax.set_aspect("equal" if not any(grid.periodic[d] for d in free) else "auto")
-    ax.legend(handles=[Patch(color=OVERLAP, label="both BRTs"),
-                       Patch(color=FALSE_SAFE, label="false-safe"),
-                       Patch(color=FALSE_UNSAFE, label="false-unsafe")],
+    ax.legend(handles=[Patch(color=c, label=t)
+                       for c, t in zip((OVERLAP, FALSE_SAFE, FALSE_UNSAFE), labels)],
               loc="upper right", fontsize=6, framealpha=0.8)
 
 
 def plot_value_comparison(ref, vf, system, path, *, tau: float | None = None,
-                          names: tuple[str, str] = ("grid", "neural")) -> None:
+                          names: tuple[str, str] = ("grid", "neural"),
+                          labels=("both BRTs", "false-safe", "false-unsafe")) -> None:
     """The paper's Fig. 1: reference and solver value slices and their BRTs overlaid."""
     plt = _pyplot()
     tau = ref.horizon if tau is None else tau
     fixed, free, axes, vals = _slices({"ref": ref, "app": vf}, system, tau)
-    labels = system.axis_names
+    axis_names = system.axis_names
     where = _where(system, fixed)
     if len(free) == 1:
         fig, ax = plt.subplots(figsize=(5.0, 3.4))
         ax.plot(axes[0], vals["ref"], "k-", label=names[0])
         ax.plot(axes[0], vals["app"], "--", color="tab:orange", label=names[1])
         ax.axhline(0.0, color="0.5", lw=0.6)
-        ax.set_xlabel(labels[free[0]])
+        ax.set_xlabel(axis_names[free[0]])
         ax.set_ylabel("V")
         ax.legend(fontsize=7)
     else:
         fig, axs = plt.subplots(1, 3, figsize=(12.0, 3.7), layout="constrained")
         vmax = float(np.nanmax(np.abs(vals["ref"]))) or 1.0
         for ax, key, name in ((axs[0], "ref", names[0]), (axs[1], "app", names[1])):
-            _value_image(fig, ax, axes, vals[key], labels, free, ref.grid, vmax=vmax)
+            _value_image(fig, ax, axes, vals[key], axis_names, free, ref.grid, vmax=vmax)
             ax.set_title(f"{name} V", fontsize=9)
-        _overlay(axs[2], axes, vals["ref"], vals["app"], free, ref.grid, labels)
-        axs[2].set_title("BRTs: overlap green, disagreement pink", fontsize=9)
+        _overlay(axs[2], axes, vals["ref"], vals["app"], free, ref.grid, axis_names, labels)
+        axs[2].set_title("sets: overlap green, disagreement pink", fontsize=9)
     fig.suptitle(f"{system.name}, tau={tau:g}" + (f", {where}" if where else ""), fontsize=10)
     save_figure(fig, path)
     plt.close(fig)
@@ -276,8 +277,11 @@ def _sampled_comparisons(out, system, models, reference, manifest, add) -> None:
     for name, model in models.items():
         if name == reference:
             continue
+        labels = (("both sets", "the bound's set only", f"{name}'s set only")
+                  if kind == "bounds" else ("both BRTs", "false-safe", "false-unsafe"))
         plot_value_comparison(ref, _OnSlice(model, grid, horizon), system,
-                              out / f"value_comparison_{name}.png", names=(reference, name))
+                              out / f"value_comparison_{name}.png", names=(reference, name),
+                              labels=labels)
         colours = ("overlap green, pink where they differ (dark: the bound's set only, light: "
                    f"{name}'s only)" if kind == "bounds" else
                    "overlap green, disagreement pink (dark: false-safe, light: false-unsafe)")
