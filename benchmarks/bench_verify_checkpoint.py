@@ -50,7 +50,8 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--grid", type=int, default=101)
-    p.add_argument("--times", type=int, default=11)
+    p.add_argument("--times", type=int, default=2,
+                   help="times the network is sampled on the grid (a run: T/2 and T)")
     p.add_argument("--samples", type=int, default=29_632)
     p.add_argument("--results", type=Path, default=Path("results"))
     p.add_argument("--json", type=Path, default=None)
@@ -79,7 +80,7 @@ def main(argv=None) -> int:
         started = time.perf_counter()
         nv.on_grid(grid, times)
         out["grid_s"] = time.perf_counter() - started
-        _, ref = reference(args.grid, "very_high", args.times, args.results)
+        _, ref = reference(args.grid, "very_high", 11, args.results)  # a run's 11 times
         rng = np.random.default_rng(0)
         x0, _, _ = sample_marked(system, nv, args.samples, system.horizon, rng, sense="avoid")
         cpu0, started = time.process_time(), time.perf_counter()

@@ -144,6 +144,10 @@ def _add_run(sub) -> None:
                    help="the grid reference's worst-case disturbance also covers a box SCALE "
                         "times the domain's width (a second, coarser solve), so rollouts that "
                         "leave the domain stay verified; 1: the domain only. Default: 2")
+    r.add_argument("--filter-margin", type=float, default=None, metavar="M",
+                   help="systems with a nominal controller (narrowpassage10d): the safety "
+                        "filter applies the solver's optimal input once V > -M, else the "
+                        "nominal one. Default: 0.1")
     r.add_argument("--rollout-epsilon", type=float, default=None, metavar="EPS",
                    help="delta-level recovery: guaranteed violation rate. Default: 1e-3 (ci: 0.05)")
     r.add_argument("--rollout-beta", type=float, default=None, metavar="BETA",
@@ -293,6 +297,7 @@ def request_from_args(args):
         "reference": args.reference, "reference_grid": args.reference_grid,
         "eval_samples": args.eval_samples, "reference_check": args.reference_check,
         "delta_method": args.delta_method, "rollout_box": args.rollout_box,
+        "filter_margin": args.filter_margin,
     }
     # a flag left out takes RunSpec's default (DEFAULT_OPTIONS, the one place they live)
     options = {k: v for k, v in options.items() if v is not None}

@@ -208,6 +208,13 @@ METRICS: Mapping[str, MetricInfo] = {
         "%", "info", "tested states the bound's controller escapes from (verified)"),
     "three_way_unverified_pct": MetricInfo(
         "%", "lower", "tested states escaped only after leaving the disturbance field's box"),
+    # the safety filter (evaluation.safety_filter), systems with a nominal controller
+    **{f"filter_{part}_{key}_pct": MetricInfo("%", better, f"{what}: {key.replace('_', ' ')}")
+       for part, what in (("nominal", "nominal controllers on feasible starts"),
+                          ("filtered", "filtered, from the starts that collide unfiltered"),
+                          ("filtered_all", "filtered, from every feasible start"))
+       for key, better in (("collision_rate", "lower"), ("intervention_rate", "info"))
+       if not (part == "nominal" and key == "intervention_rate")},
     # written by the grid runner
     "solve_time": MetricInfo("s", "info", "grid solve wall time (0 work on a cache hit)"),
     "cache_hit": MetricInfo("bool", "info", "the ground truth came from the cache"),

@@ -72,6 +72,7 @@ class EvaluationSettings:
     eval_samples: int | None = None
     delta_method: str = "rounds"
     rollout_box: float = 2.0
+    filter_margin: float = 0.1
 
     #: Defaults per training profile. ``paper`` is Lin & Bansal's recipe (eps 1e-3,
     #: beta 1e-16: N = 75,683 states a round); ``quick`` keeps eps and loosens beta to
@@ -97,7 +98,7 @@ class EvaluationSettings:
                 "beta": "rollout_beta", "rounds": "rollout_rounds", "seed": "rollout_seed",
                 "record": "rollout_record", "band_width": "band_width", "times": "eval_times",
                 "eval_samples": "eval_samples", "delta_method": "delta_method",
-                "rollout_box": "rollout_box"}
+                "rollout_box": "rollout_box", "filter_margin": "filter_margin"}
         for field_, key in keys.items():
             if options.get(key) is not None:
                 base[field_] = options[key]
@@ -118,6 +119,10 @@ class EvaluationSettings:
         if self.disturbance not in DISTURBANCES:
             raise UsageError(f"--rollout-disturbance {self.disturbance!r}: choose from "
                              f"{', '.join(DISTURBANCES)}")
+        if not (isinstance(self.filter_margin, (int, float)) and math.isfinite(self.filter_margin)
+                and 0.0 <= self.filter_margin <= 1e3):
+            raise UsageError(f"--filter-margin {self.filter_margin!r}: use a value margin "
+                             "from 0 (filter only outside the set) to 1000")
         if not (isinstance(self.rollout_box, (int, float)) and math.isfinite(self.rollout_box)
                 and 1.0 <= self.rollout_box <= 10.0):
             raise UsageError(f"--rollout-box {self.rollout_box!r}: use 1 (the domain) to 10 "

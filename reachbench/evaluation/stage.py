@@ -33,6 +33,9 @@ from reachbench.harness.run import Stage
 
 log = logging.getLogger(__name__)
 
+#: Uniform draws of the safety-filter study (only the feasible ones are rolled out).
+DEFAULT_FILTER_SAMPLES = 200_000
+
 
 def evaluate_run(ctx) -> None:
     """Add comparison metrics and rollout verification to the run."""
@@ -95,6 +98,8 @@ def evaluate_run(ctx) -> None:
                                       ref_model is not None):
                 info["rollouts"][f"{name}/{dist}"] = verify_solver(ctx, name, dist, settings,
                                                                   horizon)
+    if settings.rollouts and hasattr(ctx.system, "nominal_control"):
+        _safety_filter(ctx, info, settings, reference)
     log.info("evaluation metrics took %.1f s", time.perf_counter() - started)
     _fill_parameters(ctx)
 
@@ -107,6 +112,35 @@ def _disturbances(choice: str, is_reference: bool, have_reference: bool) -> list
     if choice == "own" and is_reference:
         return ["reference"]  # the reference's own field is the reference
     return [choice]
+
+
+def _safety_filter(ctx, info, settings, reference) -> None:
+    """The least-restrictive filter of each solver on random scenarios (systems with a
+    nominal controller): collisions without and with it, goals reached, interventions."""
+    from reachbench.evaluation.safety_filter import scenario_study
+
+    info["filter_margin"] = settings.filter_margin
+    studies = info.setdefault("safety_filter", {})
+    for name, model in ctx.models.items():
+        if name == reference:
+            continue
+        study = scenario_study(ctx.system, model, samples=DEFAULT_FILTER_SAMPLES,
+                               rng=np.random.default_rng(settings.seed), dt=settings.dt,
+                               margin=settings.filter_margin)
+        studies[name] = study
+        for part in ("nominal", "filtered", "filtered_all"):
+            summary = study[part]
+            for key in ("collision_rate", "intervention_rate"):
+                if key == "intervention_rate" and part == "nominal":
+                    continue
+                ctx.add_metric(name, f"filter_{part}_{key}_pct", 100.0 * summary[key], "%",
+                               details=canonical_json({"scenarios": summary["scenarios"],
+                                                       "margin": settings.filter_margin}))
+        f = study["filtered"]
+        ctx.note(f"{name} safety filter (margin {settings.filter_margin:g}): of "
+                 f"{study['feasible']:,} feasible starts, {study['nominal']['collisions']:,} "
+                 f"collide with the nominal controllers; filtered, {f['collisions']:,} of "
+                 f"those still collide and {f['reached']:,} reach both goals")
 
 
 def _sampled_volumes(ctx, evaluation_set, horizon: float) -> None:

@@ -81,6 +81,7 @@ OPTIONS = {
     "--rollout-rounds": _small("0", "1", "2") | st.just("1000"),
     "--rollout-seed": _small("0", "3"),
     "--rollout-box": _small("1", "2", "0.5") | st.just("1e308"),
+    "--filter-margin": _small("0.1", "0", "-1") | st.just("inf"),
     "--reference": st.sampled_from(["grid", "neural", "none", "air3d-projection", "", "é"]),
     "--reference-grid": _small("7", "9"),
     "--eval-samples": _small("100", "1000") | st.just(str(10**12)),
