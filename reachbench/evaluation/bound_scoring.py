@@ -24,25 +24,23 @@ from reachbench.core.hashing import canonical_json
 from reachbench.evaluation.sets import share_interval
 
 
-def error_bar(ctx, keys, tau: float, band_width: float) -> tuple[float, str]:
+def error_bar(estimates, keys, tau: float) -> tuple[float, str]:
     """``(e, how)``: the largest near-zero-level error estimate of the members ``keys``.
 
-    ``e`` is the maximum over members of the estimated largest error on the band
-    ``|V| <= band_width`` (Richardson from the coarser solves, with its safety factor):
-    a state whose bound value lies beyond ``e`` keeps its sign under every member's
-    error. ``0`` with ``how`` saying so when a member has no check.
+    ``estimates`` maps ``(key, tau)`` to the member's
+    :class:`~reachbench.evaluation.reference_error.ReferenceUncertainty` (Richardson
+    from its coarser solves, with the safety factor). ``e`` is the maximum over members
+    of the estimated largest error on the band ``|V| <= band_width``: a state whose
+    bound value lies beyond ``e`` keeps its sign under every member's error. ``0`` with
+    ``how`` saying so when a member has no check.
     """
-    from reachbench.evaluation.reference_error import estimate_reference_error
-
     bars = []
     for key in keys:
-        coarse = ctx.reference_checks.get(key)
-        if not coarse:
+        est = estimates.get((key, tau))
+        if est is None:
             return 0.0, (f"no error bar: {key} has no reference check "
                          "(--reference-check off or its grid too small); certain errors may "
                          "include the grids' own errors")
-        est = estimate_reference_error(ctx.low_values[key], coarse, tau=tau,
-                                       band_width=band_width)
         value = est.band_max if math.isfinite(est.band_max) else est.value_max
         bars.append(float(value))
     return max(bars), "largest estimated error of a member near its zero level"

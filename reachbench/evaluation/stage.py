@@ -62,11 +62,14 @@ def evaluate_run(ctx) -> None:
     low_keys = [k for k in ctx.low_values if k == reference or k.startswith(f"{reference}/")]
     if evaluation_set.kind == "samples":
         _sampled_volumes(ctx, evaluation_set, horizon)
+    checked = [k for k in dict.fromkeys([reference] + low_keys)
+               if reference and k in ctx.reference_checks]
+    estimates = _estimates(ctx, checked, times, settings.band_width)  # once: bar and report
     if ref_model is None:
         ctx.note("evaluation: no reference in this run; value and BRT errors skipped")
     elif plan is not None and plan.kind == "bounds":
         _score_bound(ctx, reference, ref_model, others, evaluation_set, times, low_keys,
-                     settings.band_width)
+                     estimates)
     elif evaluation_set.kind == "nodes":
         for name in others:
             score_values(ctx, name, ctx.values[name], ref, times, settings.band_width)
@@ -75,11 +78,9 @@ def evaluate_run(ctx) -> None:
         for name in others:
             score_samples(ctx, name, ctx.models[name], ref_model, states, times,
                           settings.band_width)
-    checked = [k for k in dict.fromkeys([reference] + low_keys)
-               if reference and k in ctx.reference_checks]
     if checked:
         info["below_resolution"] = [f for k in checked
-                                    for f in _reference_error(ctx, k, times, settings.band_width)]
+                                    for f in _reference_error(ctx, k, times, estimates)]
     reason = rollouts_supported(ctx.system, ctx.request.options)
     if plan is not None and plan.kind == "bounds" and settings.rollouts and not reason:
         from reachbench.evaluation.three_way import evaluate_three_way
@@ -160,13 +161,13 @@ def _sampled_volumes(ctx, evaluation_set, horizon: float) -> None:
 
 
 def _score_bound(ctx, reference, bound_model, others, evaluation_set, times, keys,
-                 band_width) -> None:
+                 estimates) -> None:
     """Certain-error metrics against a bound, beyond the bound's own error bar."""
     from reachbench.evaluation.bound_scoring import error_bar, score_bound
 
     bars = {}
     for tau in times:
-        bars[tau], how = error_bar(ctx, keys, tau, band_width)
+        bars[tau], how = error_bar(estimates, keys, tau)
         ctx.add_metric(reference, "reference_error_bar", bars[tau], "", tau=tau,
                        details=canonical_json({"how": how, "members": list(keys)}))
     if not bars[max(times)] > 0:
@@ -177,18 +178,26 @@ def _score_bound(ctx, reference, bound_model, others, evaluation_set, times, key
                     bound_model.side, bars)
 
 
-def _reference_error(ctx, reference: str, times, band_width: float) -> list[dict[str, Any]]:
+def _estimates(ctx, keys, times, band_width: float) -> dict:
+    """``{(key, tau): ReferenceUncertainty}`` of every checked reference (or bound member)."""
+    from reachbench.evaluation.reference_error import estimate_reference_error
+
+    return {(key, tau): estimate_reference_error(
+                ctx.values.get(key) or ctx.low_values[key], ctx.reference_checks[key],
+                tau=tau, band_width=band_width)
+            for key in keys for tau in times}
+
+
+def _reference_error(ctx, reference: str, times, estimates) -> list[dict[str, Any]]:
     """The reference's own error bar (metrics of the reference) and the solver metrics it
     cannot resolve."""
     from dataclasses import asdict
 
-    from reachbench.evaluation.reference_error import below_resolution, estimate_reference_error
+    from reachbench.evaluation.reference_error import below_resolution
 
-    fine = ctx.values.get(reference) or ctx.low_values[reference]
     flags = []
     for tau in times:
-        est = estimate_reference_error(fine, ctx.reference_checks[reference], tau=tau,
-                                       band_width=band_width)
+        est = estimates[(reference, tau)]
         for metric, (value, unit) in est.metrics().items():
             ctx.add_metric(reference, metric, value, unit, tau=tau,
                            details=canonical_json({"method": est.method}))
