@@ -109,3 +109,63 @@ def test_a_failed_computation_releases_the_entry(tmp_path):
     assert store.get("grid", SPEC) is None and not list(store.root.rglob("*.lock"))
     vf, hit = store.get_or_compute("grid", SPEC, lambda: _vf(4.0))
     assert not hit and vf.values.max() == 4.0
+
+
+def test_two_runs_asking_for_one_grid_solve_solve_it_once(tmp_path, monkeypatch):
+    """The grid runner's cached_solve holds the entry from lookup to write (threads here)."""
+    import threading
+
+    import gridsolver
+    from gridsolver import SolverSettings
+    from reachbench.harness.runners.grid import cached_solve
+
+    calls = []
+    real = gridsolver.solve
+
+    def slow_solve(*args, **kwargs):
+        calls.append(threading.get_ident())
+        time.sleep(1.0)  # the second caller arrives while this one solves
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(gridsolver, "solve", slow_solve)
+    system = make_system("integrator1d")
+    grid = Grid.for_system(system, 21)
+    store = ResultStore(tmp_path / "cache")
+    hits = []
+
+    def ask():
+        _, _, hit = cached_solve(store, system, grid, np.linspace(0, 0.5, 3),
+                                 SolverSettings(), "brt")
+        hits.append(hit)
+
+    threads = [threading.Thread(target=ask) for _ in range(2)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(60)
+    assert len(calls) == 1
+    assert sorted(hits) == [False, True]
+
+
+def test_a_second_identical_training_waits_instead_of_failing(tmp_path):
+    import threading
+
+    from reachbench.harness.runners.neural import _exclusive
+
+    workdir = tmp_path / "neural" / "key"
+    events = []
+    holding = threading.Event()
+
+    def first():
+        with _exclusive(workdir):
+            holding.set()
+            time.sleep(0.5)
+            events.append("first done")
+
+    t = threading.Thread(target=first)
+    t.start()
+    holding.wait(10)
+    with _exclusive(workdir):  # blocks until the first run's lock is gone
+        events.append("second in")
+    t.join(10)
+    assert events == ["first done", "second in"]

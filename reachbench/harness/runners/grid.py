@@ -75,16 +75,20 @@ def cached_solve(store, system, grid, times, settings, problem: str, *, save: st
 
     spec = cache_spec(system, grid, times, settings, problem, save)
     key = digest(spec)
-    vf = store.get("grid", spec) if use_cache else None
-    if vf is not None:
-        return vf, key, True
-    started = time.perf_counter()
-    vf = solve(system, grid, times, settings, problem=problem, progress=progress, save_times=save)
-    log.info("grid solve took %.2f s", time.perf_counter() - started)
-    if use_cache:
-        store.put("grid", spec, vf)
-        vf = store.get("grid", spec) or vf
-    return vf, key, False
+
+    def compute():
+        started = time.perf_counter()
+        vf = solve(system, grid, times, settings, problem=problem, progress=progress,
+                   save_times=save)
+        log.info("grid solve took %.2f s", time.perf_counter() - started)
+        return vf
+
+    if not use_cache:
+        return compute(), key, False
+    # Held from the lookup to the write: a second process asking for the same missing
+    # entry (two runs side by side, a sweep's workers) waits and reads this one's result.
+    vf, hit = store.get_or_compute("grid", spec, compute)
+    return vf, key, hit
 
 
 def coarse_shape(grid, level: int = 1) -> tuple[int, ...]:

@@ -201,13 +201,10 @@ def run(ctx: RunContext) -> None:
     req = ctx.request
     spec = cache_spec(req)
     key = digest(spec)
-    vf = ctx.store.get(NAME, spec) if req.use_cache else None
-    hit = vf is not None
-    if not hit:
-        vf = solve(req, spec)
-        if req.use_cache:
-            ctx.store.put(NAME, spec, vf)
-            vf = ctx.store.get(NAME, spec) or vf
+    if req.use_cache:  # computed once across processes (see ResultStore.get_or_compute)
+        vf, hit = ctx.store.get_or_compute(NAME, spec, lambda: solve(req, spec))
+    else:
+        vf, hit = solve(req, spec), False
     meta = vf.metadata
     if hit:
         ctx.note(f"{NAME}: reused cached solution {key[:12]} ({ctx.store.path(NAME, key)})")

@@ -143,14 +143,19 @@ def cache_spec(request, config) -> dict[str, Any]:
 
 @contextlib.contextmanager
 def _exclusive(workdir: Path):
-    """Hold ``workdir/.lock`` so that two identical runs do not train into one folder."""
+    """Hold ``workdir/.lock`` so that two identical runs do not train into one folder.
+
+    A second identical run waits for the first one's model and then reuses it (an
+    ``flock``: the kernel drops it if its holder dies, so a killed run never blocks).
+    """
     workdir.mkdir(parents=True, exist_ok=True)
     with open(workdir / ".lock", "w") as fh:
         try:
             fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
-            raise UsageError(f"another run is training this model in {workdir}; wait for it "
-                             "to finish (then this run reuses it)") from None
+            log.info("another run is training this model in %s; waiting for it to finish "
+                     "(this run then reuses its model)", workdir)
+            fcntl.flock(fh, fcntl.LOCK_EX)
         try:
             yield
         finally:
