@@ -34,14 +34,15 @@ PROFILES: dict[str, TrainingConfig] = {
     "ci": TrainingConfig(width=32, depth=2, points=512, steps=200, curriculum_fraction=0.8,
                          lr=1e-3, checkpoint_every=50, log_every=10),
     # One cell of a CPU sweep (reachbench sweep; the activation study of
-    # reports/examples/activation-sweep): quick's network and schedule with a fifth of
-    # its points and a sixth of its steps, so that 20 cells fit well inside 90 minutes
-    # with two one-thread workers on a shared 2-core machine (reports/BENCHMARKS.md,
-    # "Sweeps"). Far less accurate than quick: use it to compare settings, not to score.
+    # reports/examples/activation-sweep): quick's network and schedule with 2,000 points
+    # a step and 4,000 steps (a third of each), about 200 s a cell on one idle thread
+    # (38 ms a step; the evaluation about a minute), so that 20 cells take about 40
+    # minutes with two one-thread workers, well inside the 90 (reports/
+    # BENCHMARKS.md, "Sweeps"). Less accurate than quick: compare settings with it.
     "sweep": TrainingConfig(
-        points=1000, steps=2000, curriculum_fraction=0.7, time_margin=0.1, lr=1e-4,
+        points=2000, steps=4000, curriculum_fraction=0.7, time_margin=0.1, lr=1e-4,
         lr_schedule="cosine", lr_decay_fraction=0.5, lr_final_ratio=0.05, negative_weight=4.0,
-        negative_weight_until=0.7, negative_weight_final=1.5, checkpoint_every=500),
+        negative_weight_until=0.7, negative_weight_final=1.5, checkpoint_every=1000),
 }
 
 
