@@ -56,6 +56,11 @@ class TrainingConfig:
         of uniform candidates: it finds the thin lines along which a wrong,
         almost-everywhere solution violates the PDE, which a mean L1 loss
         over uniform samples barely sees).
+    prior_steps
+        Warm start: supervised steps before all others that fit V to a prior value
+        passed to :func:`neural.train` (a decomposition's, e.g. the pairwise bound of
+        a 9-D game), on uniform states over the whole time window, mean ``|V - prior|``
+        (:mod:`neural.warm_start`). The PDE steps then correct the guess.
     pretrain_steps, steps, curriculum_fraction, time_margin
         Boundary-only steps at ``tau = 0`` first (vanilla), then ``steps`` steps whose
         time window ``[0, tau_max * min(1, k / (curriculum_fraction * steps))]`` grows
@@ -104,6 +109,7 @@ class TrainingConfig:
     level_oversample: int = 4
     residual_fraction: float = 0.0
     residual_oversample: int = 4
+    prior_steps: int = 0
     pretrain_steps: int = 0
     steps: int = 20000
     curriculum_fraction: float = 0.8
@@ -126,8 +132,8 @@ class TrainingConfig:
 
     @property
     def total_steps(self) -> int:
-        """Pretraining plus curriculum steps."""
-        return self.pretrain_steps + self.steps
+        """Warm-start, pretraining and curriculum steps."""
+        return self.prior_steps + self.pretrain_steps + self.steps
 
     def validate(self) -> None:
         """Raise :class:`UsageError` naming the first field out of range."""
@@ -145,7 +151,7 @@ class TrainingConfig:
             if not (math.isfinite(value) and value > 0):
                 raise UsageError(f"--neural-set {name}={value!r}: must be positive and "
                                  "finite")
-        non_negative = ("pretrain_steps", "time_margin", "pde_weight", "negative_weight",
+        non_negative = ("prior_steps", "pretrain_steps", "time_margin", "pde_weight", "negative_weight",
                         "negative_weight_final")
         for name in non_negative:
             value = getattr(self, name)

@@ -56,6 +56,12 @@ SYSTEM_PROFILES: dict[tuple[str, str], dict] = {
     # profile's 3 x 512 net and 65k points). Taken from the paper, not tuned here (a GPU
     # job; the paper reports 20 hours).
     ("paper", "collision9d"): {"pretrain_steps": 60000, "steps": 100000},
+    # The 9-D game on a CPU (issue 11): quick's net, points and 12k PDE steps, started
+    # from the pairwise bound (2,000 warm-start steps fitting the union of the three
+    # pairwise values; run with --reference pairwise) and a short curriculum (20 %, the
+    # guess already spans every time). Against quick as it is (no warm start, the
+    # calibration in reports/BENCHMARKS.md "The 9-D three-vehicle game").
+    ("quick", "collision9d"): {"prior_steps": 2000, "curriculum_fraction": 0.2},
     # The 10-D narrow passage (issue 12): quick's 3 x 128 net and loss with 8k points and
     # 16k steps, sized by a timing (0.17 s CPU a step on one thread, 100 steps, machine
     # loaded 10 deep): about 45 minutes on one idle thread, within the 60-minute budget on

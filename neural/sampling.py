@@ -59,9 +59,15 @@ class Sampler:
         self.n_uniform = n - self.n_tau0 - self.n_boundary - self.n_level - self.n_residual
 
     def window(self, step: int) -> float:
-        """Upper end of the time window at ``step`` (0 during pretraining)."""
+        """Upper end of the time window at ``step`` (0 during pretraining).
+
+        The warm-start steps (``prior_steps``, first) see the whole window: the prior
+        is a guess at every time, not only near the boundary condition.
+        """
         c = self.config
-        k = step - c.pretrain_steps
+        if step < c.prior_steps:
+            return self.tau_max
+        k = step - c.prior_steps - c.pretrain_steps
         if k < 0:
             return 0.0
         ramp = max(1, round(c.curriculum_fraction * c.steps))

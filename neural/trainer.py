@@ -42,6 +42,7 @@ from .forms import ModelSpec, ValueModel, value_and_derivatives
 from .losses import hji_residual, training_loss
 from .sampling import Sampler
 from .schedule import learning_rate
+from .warm_start import Prior, prior_loss, prior_targets
 
 log = logging.getLogger(__name__)
 
@@ -88,7 +89,8 @@ def model_config(model: ValueModel, config: TrainingConfig | None = None, seed: 
 def train(system, config: TrainingConfig, workdir: str | os.PathLike, *, problem: str | None = None,
           seed: int = 0, device: str = "cpu", threads: int | None = None, resume: bool = False,
           progress: bool = False, metadata: dict[str, Any] | None = None,
-          on_step: Callable[[int, ValueModel], None] | None = None) -> TrainResult:
+          on_step: Callable[[int, ValueModel], None] | None = None,
+          prior: Prior | None = None) -> TrainResult:
     """Train a value model of ``system`` in ``workdir`` and return it.
 
     Parameters
@@ -117,6 +119,10 @@ def train(system, config: TrainingConfig, workdir: str | os.PathLike, *, problem
         Called as ``on_step(completed_steps, model)`` after each step (tests use it
         to simulate a kill, benchmarks to score the model on the way); its time
         does not count as training time.
+    prior : callable, optional
+        ``prior(x, tau) -> values`` on numpy arrays: the value the first
+        ``config.prior_steps`` steps fit (:mod:`neural.warm_start`). Required when
+        ``prior_steps > 0``; a resumed run must be given the same one.
 
     Raises
     ------
@@ -125,20 +131,25 @@ def train(system, config: TrainingConfig, workdir: str | os.PathLike, *, problem
         stays in ``workdir``.
     """
     problem = problem or system.default_problem
+    if config.prior_steps and prior is None:
+        raise UsageError(f"--neural-set prior_steps={config.prior_steps} warm-starts from a "
+                         "prior value; pass --reference NAME (a bound or a projection) or "
+                         "set prior_steps=0")
     dev = resolve_device(device)
     workdir = Path(workdir)
     workdir.mkdir(parents=True, exist_ok=True)
     keep_freed_memory()  # a third less wall time on a CPU; numerics unchanged
     with torch_threads(threads):
-        return _Run(system, problem, config, workdir, seed, dev, metadata or {}).execute(
-            resume, progress, on_step)
+        return _Run(system, problem, config, workdir, seed, dev, metadata or {},
+                    prior).execute(resume, progress, on_step)
 
 
 class _Run:
     """State of one training run (split out of :func:`train` to keep each part short)."""
 
-    def __init__(self, system, problem, config, workdir, seed, device, metadata) -> None:
-        self.system, self.problem, self.config = system, problem, config
+    def __init__(self, system, problem, config, workdir, seed, device, metadata,
+                 prior=None) -> None:
+        self.system, self.problem, self.config, self.prior = system, problem, config, prior
         self.workdir, self.seed, self.device, self.metadata = workdir, int(seed), device, metadata
         self.model = build_model(system, problem, config, seed, device)
         self.optimizer = torch.optim.Adam(self.model.parameters(), lr=config.lr)
@@ -224,7 +235,9 @@ class _Run:
     # -- the loop ---------------------------------------------------------------------
     def _one_step(self) -> tuple[float, float, float]:
         c = self.config
-        pde_active = self.step >= c.pretrain_steps
+        if self.step < c.prior_steps:
+            return self._warm_start_step()
+        pde_active = self.step >= c.prior_steps + c.pretrain_steps
         x, tau = self.sampler.sample(self.step, self.seed)
         b = self.model.boundary(x) if c.form == "vanilla" else None
         early = self.step < c.negative_weight_until * c.total_steps
@@ -250,6 +263,19 @@ class _Run:
             self._diverged(f"the loss is {value}")
         self.optimizer.step()
         return value, float(terms.pde.detach()), float(terms.boundary.detach())
+
+    def _warm_start_step(self) -> tuple[float, float, float]:
+        """One supervised step towards the prior (logged in the boundary column)."""
+        x, tau = self.sampler.sample(self.step, self.seed)
+        target = prior_targets(self.prior, x, tau)
+        self.optimizer.zero_grad(set_to_none=True)
+        loss = prior_loss(self.model(x, tau), target, self.config.loss)
+        loss.backward()
+        value = float(loss.detach())
+        if not math.isfinite(value):
+            self._diverged(f"the loss is {value}")
+        self.optimizer.step()
+        return value, 0.0, value
 
     def execute(self, resume: bool, progress: bool, on_step) -> TrainResult:
         from reachbench.core.progress import progress as make_progress

@@ -116,8 +116,9 @@ def _add_run(sub) -> None:
     e.add_argument("--reference", default=None, metavar="NAME",
                    help="what the solvers are scored against: a solver of the run (exact: grid, "
                         "hj, neural), a projection of the system (collision6d: "
-                        "air3d-projection), or none. Default: grid when it runs, else the "
-                        "system's projection")
+                        "air3d-projection), a bound (collision9d: pairwise; narrowpassage10d: "
+                        "single-car), or none. Default: grid when it runs, else the "
+                        "system's projection, else its bound")
     e.add_argument("--reference-grid", type=int, default=None, metavar="N",
                    help="nodes per axis of a projection reference's grid. Default: --grid")
     e.add_argument("--reference-check", choices=("auto", "on", "off"), default="auto",

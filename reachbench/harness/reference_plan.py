@@ -1,7 +1,7 @@
 """Which reference a run uses (``--reference``) and what each kind of reference proves.
 
 Resolved when the :class:`~reachbench.harness.spec.RunSpec` is built; obtained by
-:mod:`reachbench.harness.references` once the solvers have run.
+:mod:`reachbench.harness.references` before the solvers run.
 """
 
 from __future__ import annotations
@@ -52,11 +52,15 @@ def choices(system, solvers) -> list[str]:
 
 
 def default(system, solvers) -> str | None:
-    """The grid solver when it runs, else the system's first exact reduction, else none."""
+    """The grid solver when it runs, else the system's first exact reduction, else its
+    first bound (what can be known beyond the grid), else none."""
     if "grid" in solvers:
         return "grid"
     reductions = list(system.projections())
-    return reductions[0] + SUFFIX if reductions else None
+    if reductions:
+        return reductions[0] + SUFFIX
+    bounds = list(system.bounds())
+    return bounds[0] if bounds else None
 
 
 def plan(system, solvers, name: str | None) -> ReferencePlan | None:

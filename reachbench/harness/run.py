@@ -70,15 +70,17 @@ def execute(request: RunSpec, stages: tuple[Stage, ...] = ()) -> RunContext:
             options=dict(request.options),
             timings={},
         )
-        for name in _ordered(request.solvers, request.reference):
-            started = time.perf_counter()
-            SOLVERS[name].load().run(ctx)
-            ctx.manifest["timings"][name] = time.perf_counter() - started
         if request.reference_plan is not None:
+            # Before the solvers: a projection or bound is solved on its own, and a solver
+            # may start from it (the neural warm start, ``prior_steps``).
             ctx.manifest["reference"] = request.reference_plan.to_dict()
             started = time.perf_counter()
             references.build(ctx)
             ctx.manifest["timings"]["reference"] = time.perf_counter() - started
+        for name in _ordered(request.solvers, request.reference):
+            started = time.perf_counter()
+            SOLVERS[name].load().run(ctx)
+            ctx.manifest["timings"][name] = time.perf_counter() - started
         for stage in (s for s in stages if not s.after_tables):
             started = time.perf_counter()
             stage.run(ctx)

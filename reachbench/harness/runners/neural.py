@@ -87,6 +87,8 @@ def validate_options(request) -> None:
     if opts.get("resume") and not request.use_cache:
         raise UsageError("--resume continues a cached training run; it cannot be combined "
                          "with --no-cache (drop one of them)")
+    if config.prior_steps and checkpoint is None:
+        _check_prior(request, config)
     if checkpoint is None:
         if _on_grid(request):
             check_grid_memory(request.grid, len(request.evaluation_times()), config.width)
@@ -102,6 +104,32 @@ def validate_options(request) -> None:
         check_grid_memory(request.grid, len(request.evaluation_times()), model.spec.width)
 
 
+def _check_prior(request, config) -> None:
+    """A warm start needs a reference built before training that is not the run's own grid."""
+    plan = request.reference_plan
+    if plan is None or plan.kind not in ("projection", "bounds"):
+        given = "no --reference" if plan is None else f"--reference {plan.name}"
+        raise UsageError(f"--neural-set prior_steps={config.prior_steps} warm-starts from the "
+                         f"run's reference, and {given} is not a bound or a projection; "
+                         "pass --reference NAME of one (see --help) or set prior_steps=0")
+
+
+def warm_start_prior(ctx):
+    """``(prior, identity)``: the run's reference as a prior and what its values depend on.
+
+    The identity (the reference's name and its low solves' cache keys) enters the
+    trained model's cache key: another reference grid gives another model.
+    """
+    from neural.warm_start import timed
+
+    plan = ctx.request.reference_plan
+    ref = ctx.models[plan.name]
+    solves = ctx.manifest["reference"]["low_solves"]
+    times = ctx.low_values[solves[0]["key"]].times
+    identity = {"reference": plan.name, "low_solves": [s["cache_key"] for s in solves]}
+    return timed(ref, times), identity
+
+
 def _load_checkpoint(request):
     from neural import load_deepreach, load_native
 
@@ -115,7 +143,7 @@ def _load_checkpoint(request):
 #: The modules of ``neural/`` whose code decides the trained weights. Inference, loading
 #: and checkpoint I/O are left out: editing them must not throw away trained models.
 TRAINING_MODULES = ("config", "forms", "fused", "losses", "model", "profiles", "sampling",
-                    "scaling", "schedule", "trainer")
+                    "scaling", "schedule", "trainer", "warm_start")
 
 
 def cache_spec(request, config) -> dict[str, Any]:
@@ -190,11 +218,14 @@ def _train_or_reuse(ctx, config, folder: Path):
     """Train, reuse or resume the model, copy its files into ``folder``; report how."""
     req = ctx.request
     spec = cache_spec(req, config)
+    prior = None
+    if config.prior_steps:
+        prior, spec["prior"] = warm_start_prior(ctx)
     key = digest(spec)
     if not req.use_cache:  # --no-cache: the cache is neither read nor written
         workdir = Path(tempfile.mkdtemp(prefix=".neural-training-", dir=ctx.staging))
         try:
-            model, info = _train(ctx, config, workdir, spec, key, resume=False)
+            model, info = _train(ctx, config, workdir, spec, key, resume=False, prior=prior)
             _copy_outputs(workdir, folder)
         finally:  # only the finished files belong in the run folder
             shutil.rmtree(workdir, ignore_errors=True)
@@ -207,13 +238,14 @@ def _train_or_reuse(ctx, config, folder: Path):
             (model, info), hit = found, True
         else:
             model, info = _train(ctx, config, workdir, spec, key, damaged=found is False,
-                                 resume=bool(req.options.get("resume")))
+                                 resume=bool(req.options.get("resume")), prior=prior)
             hit = False
         _copy_outputs(workdir, folder)  # under the lock: no other run replaces them meanwhile
     return model, info, hit
 
 
-def _train(ctx, config, workdir: Path, spec, key: str, resume: bool, damaged: bool = False):
+def _train(ctx, config, workdir: Path, spec, key: str, resume: bool, damaged: bool = False,
+           prior=None):
     """Train in ``workdir`` (``damaged``: its model was just discarded, not left unfinished)."""
     from neural import train
     from neural.checkpoint import CHECKPOINT, CONFIG, MODEL, read_config
@@ -226,7 +258,7 @@ def _train(ctx, config, workdir: Path, spec, key: str, resume: bool, damaged: bo
         (workdir / name).unlink(missing_ok=True)
     result = train(req.system, config, workdir, problem=spec["problem"], seed=spec["seed"],
                    device=opts.get("device") or "cpu", threads=opts.get("threads"),
-                   resume=resume, progress=req.progress,
+                   resume=resume, progress=req.progress, prior=prior,
                    metadata={"cache_key": key, "profile": spec["profile"]})
     if result.resumed_from is not None:
         ctx.note(f"neural: resumed training at step {result.resumed_from} of {result.steps}")

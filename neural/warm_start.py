@@ -1,0 +1,67 @@
+"""Warm start: fit the network to a prior value before the PDE steps correct it.
+
+A decomposition (the union of pairwise Air3D BRTs for the 9-D three-vehicle game,
+the single-car sets for the 10-D passage) is a good first guess at a high-dimensional
+value function, and the DeepReach paper's discussion points at starting from one. The
+first ``prior_steps`` steps of a training run minimise ``mean |V(x, tau) - prior(x, tau)|``
+over uniform states and times in the whole window; the HJI residual steps that follow
+are unchanged, so the trained network answers to the PDE, not to the prior.
+
+The prior is any callable ``prior(x, tau) -> values`` on numpy arrays (``(N, n)``
+states, ``(N,)`` times-to-go). :func:`timed` builds one from an object with a
+``value(x, tau)`` method for a scalar time, such as a bound or a projection of grid
+solutions, by linear interpolation between its saved times.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+import torch
+
+Prior = Callable[[np.ndarray, np.ndarray], np.ndarray]
+
+
+def timed(reference, times) -> Prior:
+    """A prior from ``reference.value(x, tau)`` (scalar ``tau``) saved at ``times``.
+
+    Times-to-go outside ``[times[0], times[-1]]`` take the nearest end's value (the
+    training window may reach past the horizon by ``time_margin``).
+    """
+    times = np.asarray(times, dtype=float)
+    if times.ndim != 1 or times.size < 1 or np.any(np.diff(times) <= 0):
+        raise ValueError("times must be one or more increasing saved times")
+
+    def prior(x: np.ndarray, tau: np.ndarray) -> np.ndarray:
+        tau = np.clip(np.asarray(tau, dtype=float), times[0], times[-1])
+        if times.size == 1:
+            return np.asarray(reference.value(x, float(times[0])), dtype=float)
+        i = np.clip(np.searchsorted(times, tau, side="right") - 1, 0, times.size - 2)
+        w = (tau - times[i]) / (times[i + 1] - times[i])
+        out = np.empty(len(tau))
+        for j in np.unique(i):  # one pass per bracket of saved times
+            m = i == j
+            lo = reference.value(x[m], float(times[j]))
+            hi = reference.value(x[m], float(times[j + 1]))
+            out[m] = (1.0 - w[m]) * lo + w[m] * hi
+        return out
+
+    return prior
+
+
+def prior_targets(prior: Prior, x: torch.Tensor, tau: torch.Tensor) -> torch.Tensor:
+    """The prior at a batch, as a tensor like ``tau``; refuses non-finite values."""
+    values = np.asarray(prior(x.detach().cpu().double().numpy(),
+                              tau.detach().cpu().double().numpy()), dtype=float)
+    if values.shape != (len(tau),):
+        raise ValueError(f"the prior returned shape {values.shape}, expected ({len(tau)},)")
+    if not np.all(np.isfinite(values)):
+        raise ValueError("the prior returned non-finite values")
+    return torch.as_tensor(values, dtype=tau.dtype, device=tau.device)
+
+
+def prior_loss(v: torch.Tensor, target: torch.Tensor, kind: str) -> torch.Tensor:
+    """Mean ``|V - prior|`` (``l1``) or its square (``l2``)."""
+    r = v - target
+    return r.abs().mean() if kind == "l1" else (r * r).mean()
