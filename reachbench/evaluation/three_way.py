@@ -17,7 +17,7 @@ tell which; rollouts give evidence:
   **unverified**: escapes only on rollouts that left the disturbance field's box while
   the outcome was open (the pursuer played extrapolated inputs there). A system with a
   ``recentre(x)`` method (a game invariant under moving all vehicles together) has its
-  solver queried at the moved state (:class:`Recentred`), so only leaving each other's
+  solver queried at the moved state (:mod:`reachbench.evaluation.recentring`), so only leaving each other's
   reach, not the box, makes a rollout unverified.
 
 A rollout pits two given strategies against each other and proves nothing about all
@@ -40,6 +40,7 @@ from typing import Any
 import numpy as np
 
 from reachbench.core.hashing import canonical_json
+from reachbench.evaluation.recentring import recentred
 from reachbench.evaluation.rollouts import DEFAULT_DT, sample_uniform, simulate
 from reachbench.evaluation.sets import share_interval
 
@@ -218,37 +219,11 @@ def roll_out_both(system, solver, bound, states, *, horizon: float, dt: float = 
     if not states.shape[0]:
         empty = np.zeros(0, dtype=bool)
         return empty, empty.copy(), empty.copy(), empty.copy()
-    if callable(getattr(system, "recentre", None)):
-        solver = Recentred(solver, system)
+    solver = recentred(system, solver)
     runs = [simulate(system, states, controller, solver, horizon=horizon, dt=dt,
                      progress=progress, problem="brt", early_stop=True)
             for controller in (solver, bound)]
     return runs[0].failed, runs[1].failed, runs[0].unverified, runs[1].unverified
-
-
-class Recentred:
-    """A solver queried at ``system.recentre(x)``: the same situation moved into its box.
-
-    For games invariant under moving every vehicle together (``collision9d``), the
-    vehicles leave the domain box together far more often than they leave each other's
-    reach: without this most rollouts would end *unverified* (the pursuer playing
-    extrapolated inputs). :meth:`extrapolated` tells the rollouts where even the moved
-    state lies outside the box.
-    """
-
-    def __init__(self, model, system) -> None:
-        self.model, self.system = model, system
-
-    def value(self, x, tau, **kw):
-        return self.model.value(self.system.recentre(x), tau, **kw)
-
-    def gradient(self, x, tau, **kw):
-        return self.model.gradient(self.system.recentre(x), tau, **kw)
-
-    def extrapolated(self, x) -> np.ndarray:
-        from reachbench.evaluation.rollouts import outside_domain
-
-        return outside_domain(self.system, self.system.recentre(x))
 
 
 def add_metrics(ctx, name: str, result: ThreeWayResult, horizon: float) -> None:

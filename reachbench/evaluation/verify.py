@@ -26,6 +26,7 @@ from typing import Any
 import numpy as np
 
 from reachbench.core.hashing import canonical_json
+from reachbench.evaluation.recentring import recentred
 from reachbench.evaluation.settings import EvaluationSettings
 
 #: Metric names and wording per sense ("avoid" / "reach").
@@ -64,6 +65,12 @@ def verify_solver(ctx, name: str, disturbance: str, settings: EvaluationSettings
         field = model
     else:  # the reference, nested in a wider solve where there is one (--rollout-box)
         field = ctx.rollout_fields.get(reference, ref_model)
+    # A game invariant under moving every vehicle (collision9d): in the rollouts both
+    # players are asked about the recentred state, so that vehicles leaving the box
+    # together do not leave the fields (the marked states are the model's own values).
+    same = field is model
+    steer = recentred(system, model)
+    field = steer if same else recentred(system, field)
     rng = np.random.default_rng(settings.seed)
     n = int(settings.samples or settings.scenario_size)
     started = time.perf_counter()
@@ -76,7 +83,7 @@ def verify_solver(ctx, name: str, disturbance: str, settings: EvaluationSettings
         x0, v0 = drawn[keep], v_all[keep]
 
     def run(states, record=(), early_stop=True):
-        return simulate(system, states, model, field, horizon=horizon, dt=settings.dt,
+        return simulate(system, states, steer, field, horizon=horizon, dt=settings.dt,
                         record=record, progress=ctx.request.progress, problem=problem,
                         early_stop=early_stop)
 

@@ -22,7 +22,8 @@ import numpy as np
 
 from reachbench.core.systems.collision9d import EVADER_1, EVADER_2, PURSUER, VALIDATION_SLICE
 from reachbench.evaluation.rollouts import DEFAULT_DT, simulate
-from reachbench.evaluation.three_way import Recentred, region_mask
+from reachbench.evaluation.recentring import recentred
+from reachbench.evaluation.three_way import region_mask
 from reachbench.reporting.plotting import _pyplot, save_figure
 
 log = logging.getLogger(__name__)
@@ -70,7 +71,7 @@ def choose_starts(system, solver, bound, states, inside, outside, *, horizon: fl
     rng = np.random.default_rng(seed)
     v = np.asarray(solver.value(states, horizon), dtype=float)
     # as in the three-way test: the solver sees the situation inside its box
-    field = Recentred(solver, system) if callable(getattr(system, "recentre", None)) else solver
+    field = recentred(system, solver)
     out: dict[str, dict[str, Any]] = {}
     for kind, mask in (("inside", inside), ("outside", outside)):
         idx = np.flatnonzero(mask)

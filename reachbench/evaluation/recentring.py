@@ -1,0 +1,45 @@
+"""Query a solver at the recentred state of a game that moving every vehicle leaves unchanged.
+
+A system with a ``recentre(x)`` method (``collision9d``: all vehicles translated so
+that their centroid sits at the origin; the value, the target and every input are
+invariant under that move) lets a rollout ask its solver about the same situation
+inside the box the solver knows, instead of about a state outside it. Without this,
+vehicles that drift out of the box *together* -- far more often than they leave each
+other's reach -- would end most rollouts *unverified* (the solver answering with
+extrapolated values there).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+
+class Recentred:
+    """``model`` queried at ``system.recentre(x)``: the same situation moved into its box.
+
+    :meth:`extrapolated` tells the rollouts where even the moved state lies outside
+    the domain box (the vehicles are then too far apart for it).
+    """
+
+    def __init__(self, model, system) -> None:
+        self.model, self.system = model, system
+
+    def value(self, x, tau, **kw):
+        return self.model.value(self.system.recentre(x), tau, **kw)
+
+    def gradient(self, x, tau, **kw):
+        return self.model.gradient(self.system.recentre(x), tau, **kw)
+
+    def extrapolated(self, x) -> np.ndarray:
+        from reachbench.evaluation.rollouts import outside_domain
+
+        return outside_domain(self.system, self.system.recentre(x))
+
+
+def recentred(system, model: Any) -> Any:
+    """``model`` wrapped in :class:`Recentred` when ``system`` can recentre, else itself."""
+    if callable(getattr(system, "recentre", None)) and not isinstance(model, Recentred):
+        return Recentred(model, system)
+    return model
