@@ -59,15 +59,28 @@ def test_optimal_inputs_attain_the_hamiltonian(system):
     f = system.dynamics(x, u, d, np)
     h = system.hamiltonian(x, p, np)
     np.testing.assert_allclose(_full(sum(pi * fi for pi, fi in zip(p, f)), n), _full(h, n), atol=1e-12)
-    # perturbing the control in its box never helps it (avoid: it maximises)
-    cb = system.control_box
+    # perturbing either input within its bounds at x (state-dependent where the system
+    # says so) never helps that player (avoid: the control maximises, the disturbance
+    # minimises)
+    def bounds(which, box):
+        own = getattr(system, f"{which}_bounds", None)
+        lo, hi = own(x, np) if own is not None else (box.lo, box.hi)
+        return [(_full(a, n), _full(b, n)) for a, b in zip(lo, hi)]
+
+    u_bounds = bounds("control", system.control_box)
+    d_bounds = bounds("disturbance", system.disturbance_box)
+    for a, b in u_bounds + d_bounds:
+        assert np.all(a <= b)
+    hn = _full(h, n)
     for _ in range(5):
-        u_alt = tuple(lo + (hi - lo) * rng.random(n) for lo, hi in zip(cb.lo, cb.hi))
-        h_alt = _full(sum(pi * fi for pi, fi in zip(p, system.dynamics(x, u_alt, d, np))), n)
+        u_alt = tuple(lo + (hi - lo) * rng.random(n) for lo, hi in u_bounds)
+        d_alt = tuple(lo + (hi - lo) * rng.random(n) for lo, hi in d_bounds)
+        h_u = _full(sum(pi * fi for pi, fi in zip(p, system.dynamics(x, u_alt, d, np))), n)
+        h_d = _full(sum(pi * fi for pi, fi in zip(p, system.dynamics(x, u, d_alt, np))), n)
         if system.control_sign > 0:
-            assert np.all(h_alt <= _full(h, n) + 1e-12)
+            assert np.all(h_u <= hn + 1e-12) and np.all(h_d >= hn - 1e-12)
         else:
-            assert np.all(h_alt >= _full(h, n) - 1e-12)
+            assert np.all(h_u >= hn - 1e-12) and np.all(h_d <= hn + 1e-12)
 
 
 def test_dissipation_bounds_the_hamiltonian_slope(system):
