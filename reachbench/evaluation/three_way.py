@@ -51,23 +51,11 @@ CAVEAT = ("a rollout pits two given strategies against each other and proves not
           "all strategies: an escape is evidence, not proof, of a false-unsafe mark, and a "
           "consistent state only shows that these two evader strategies fail")
 
-#: The metrics :func:`add_metrics` writes: (unit, better, meaning), as in
-#: :data:`reachbench.evaluation.metrics.METRICS`.
-METRICS = {
-    "three_way_region_pct": ("%", "info", "volume share the solver marks unsafe where the "
-                             "inner bound is above its error bar"),
-    "three_way_tested": ("count", "info", "region states rolled out"),
-    "three_way_consistent_pct": ("%", "higher", "tested states where the solver's disturbance "
-                                 "forces a failure against both control strategies"),
-    "three_way_escaped_pct": ("%", "lower", "tested states some control strategy escapes "
-                              "from on a verified rollout"),
-    "three_way_escaped_own_pct": ("%", "lower", "tested states the solver's own controller "
-                                  "escapes from (verified)"),
-    "three_way_escaped_bound_pct": ("%", "info", "tested states the bound's controller "
-                                    "escapes from (verified)"),
-    "three_way_unverified_pct": ("%", "lower", "tested states escaped only after the "
-                                 "trajectory left the disturbance field's box"),
-}
+#: The metrics :func:`add_metrics` writes; units, directions and meanings are in
+#: :data:`reachbench.evaluation.metrics.METRICS` (the one registry).
+METRICS = ("three_way_region_pct", "three_way_tested", "three_way_consistent_pct",
+           "three_way_escaped_pct", "three_way_escaped_own_pct", "three_way_escaped_bound_pct",
+           "three_way_unverified_pct")
 
 
 @dataclass(frozen=True)

@@ -134,6 +134,10 @@ def test_the_stage_hook_writes_the_metrics_and_the_caveat(game, bound_value, tmp
     assert summary["error_bar"] == 0.02 and set(summary["solvers"]) == {"net"}
     written = {r["metric"] for r in ctx.rows if r["solver"] == "net"}
     assert written == set(METRICS)
+    from reachbench.evaluation.metrics import METRICS as REGISTRY
+    for r in ctx.rows:  # every one described once, in the registry, with the unit written
+        if r["solver"] == "net":
+            assert REGISTRY[r["metric"]].unit == r["unit"], r["metric"]
     assert any(CAVEAT in n for n in ctx.notes)
     assert "proves nothing about all strategies" in CAVEAT
     saved = np.load(tmp_path / "three_way" / "net.npz")
