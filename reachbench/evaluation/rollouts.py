@@ -111,15 +111,43 @@ class NestedGradient:
         return self.nested.value(x, tau)
 
 
+class _FastLow:
+    """A low grid solution under a projection, its clamped gradients from the fused kernel."""
+
+    def __init__(self, vf) -> None:
+        self.vf, self.grid, self.times = vf, vf.grid, vf.times
+        self.fast = GridGradient(vf)
+
+    def value(self, x, tau, outside: str = "clamp"):
+        return self.vf.value(x, tau, outside=outside)
+
+    def gradient(self, x, tau, outside: str = "clamp"):
+        if outside == "clamp":
+            return self.fast.gradient(x, tau)
+        return self.vf.gradient(x, tau, outside=outside)
+
+
 def gradient_field(model: Any) -> Any:
     """A fast gradient source for ``model``: the fused kernel for grid value functions
-    (:class:`GridGradient`, :class:`NestedGradient`), else the model itself."""
+    (:class:`GridGradient`, :class:`NestedGradient`), also under a projection, a bound
+    or recentring (the same numbers); else the model itself."""
+    from reachbench.core.bounds import BoundValue
     from reachbench.core.nested import NestedValue
+    from reachbench.core.projection import ProjectedValue
     from reachbench.core.value import ValueFunction
+    from reachbench.evaluation.recentring import Recentred
 
     if isinstance(model, ValueFunction):
         return GridGradient(model)
-    return NestedGradient(model) if isinstance(model, NestedValue) else model
+    if isinstance(model, NestedValue):
+        return NestedGradient(model)
+    if isinstance(model, ProjectedValue) and isinstance(model.low, ValueFunction):
+        return ProjectedValue(_FastLow(model.low), model.projection)
+    if isinstance(model, BoundValue):
+        return BoundValue([gradient_field(m) for m in model.members], model.side, model.names)
+    if isinstance(model, Recentred):
+        return Recentred(gradient_field(model.model), model.system)
+    return model
 
 
 def wrap(system, x: np.ndarray) -> np.ndarray:
@@ -219,7 +247,9 @@ def simulate(system, x0: np.ndarray, controller: Any, disturbance: Any, *, horiz
     if x0.ndim != 2 or x0.shape[1] != system.state_dim:
         raise ValueError(f"x0 must have shape (N, {system.state_dim}), got {x0.shape}")
     steps = step_count(horizon, dt)
-    controller, disturbance = gradient_field(controller), gradient_field(disturbance)
+    same = controller is disturbance
+    controller = gradient_field(controller)
+    disturbance = controller if same else gradient_field(disturbance)
     if controller is not disturbance and getattr(controller, "vf", 0) is getattr(disturbance, "vf", 1):
         disturbance = controller
     rules = Rules.build(system, problem, steps, dt, disturbance)

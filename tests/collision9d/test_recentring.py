@@ -46,3 +46,20 @@ def test_vehicles_leaving_the_box_together_stay_in_the_field():
 def test_a_system_without_recentring_is_queried_as_it_is():
     probe = _Probe()
     assert recentred(make_system("air3d"), probe) is probe
+
+
+def test_the_fast_gradient_field_of_a_bound_gives_the_same_numbers(game, bound_value):
+    """gradient_field routes a bound's grid members through the fused kernel, unchanged."""
+    from reachbench.evaluation.rollouts import gradient_field
+
+    rng = np.random.default_rng(3)
+    lo, hi = np.asarray(game.domain.lo), np.asarray(game.domain.hi)
+    x = rng.uniform(lo - 0.5, hi + 0.5, (400, 9))  # some images leave the pair boxes
+    for field in (bound_value, recentred(game, bound_value)):
+        fast = gradient_field(field)
+        assert fast is not field
+        for tau in (0.0, 0.37, 1.0):
+            np.testing.assert_allclose(fast.gradient(x, tau), field.gradient(x, tau),
+                                       rtol=1e-10, atol=1e-10)
+            np.testing.assert_array_equal(fast.value(x, tau), field.value(x, tau))
+        np.testing.assert_array_equal(fast.extrapolated(x), field.extrapolated(x))
