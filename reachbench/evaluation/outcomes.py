@@ -22,7 +22,10 @@ input it plays is admissible. A *good* outcome (safe, success) only shows what t
 controller can do when the disturbance played its worst case, and the field knows
 that inside its own box only (outside, its gradients are extrapolated). So a good
 outcome whose trajectory was outside the field's box (non-periodic axes) at a step
-where its outcome was still open is counted as *unverified*, not as good.
+where its outcome was still open is counted as *unverified*, not as good. A system
+without a disturbance (``narrowpassage10d``: both cars are controlled) has no
+unverified outcomes: no field plays a worst case, and the rollout is exactly the
+closed loop the controller produces, wherever it goes.
 """
 
 from __future__ import annotations
@@ -189,6 +192,7 @@ class Rules:
     trusted: tuple[np.ndarray, np.ndarray]  # the disturbance field's box
     domain: tuple[np.ndarray, np.ndarray]  # the system's box (left_domain)
     extrapolated: Any = None  # the field's own extrapolated(x) test, preferred to the box
+    adversary: bool = True  # the system has a disturbance (else nothing is unverified)
 
     @classmethod
     def build(cls, system, problem: str | None, steps: int, dt: float, field) -> "Rules":
@@ -201,7 +205,7 @@ class Rules:
         return cls(problem, sense, problem == "brat", rate, int(steps), float(dt),
                    field_box(system, field),
                    _box_arrays(dom.lo, dom.hi, [i in system.periodic_axes for i in range(dom.dim)]),
-                   own if callable(own) else None)
+                   own if callable(own) else None, system.disturbance_box.dim > 0)
 
     @property
     def same_box(self) -> bool:
@@ -275,6 +279,8 @@ class Tracker:
                 | (lk > rules.reach_bound(k))
         outside = _outside(rules.domain, x)
         self.left |= outside
+        if not rules.adversary:
+            return self.decided
         if rules.extrapolated is not None:
             trusted_out = np.asarray(rules.extrapolated(x), dtype=bool)
         else:

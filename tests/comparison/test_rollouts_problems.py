@@ -355,3 +355,22 @@ def test_unverified_rollouts_are_reported_and_bounded_apart(tmp_path, small_box)
     assert ctx.metric("grid", "rollout_unverified_as_failed_ucb_pct") > 30
     assert ctx.metric("grid", "rollout_violation_ucb_pct") < 1.5
     assert ctx.metric("grid", "delta_verified") == 1
+
+
+def test_without_a_disturbance_leaving_the_box_is_recorded_but_never_unverified(air3d):
+    """No field plays a worst case for car5d (both inputs are controls): a rollout is the
+    closed loop itself wherever it goes. Air3D's pursuer field is trusted in its box only."""
+    from reachbench.evaluation.outcomes import Rules, Tracker
+
+    car = make_system("car5d")
+    assert car.disturbance_box.dim == 0
+    for system, adversary in ((car, False), (air3d[0], True)):
+        rules = Rules.build(system, None, 10, 0.1, Constant(np.zeros(system.state_dim)))
+        assert rules.adversary is adversary
+        lo, hi = np.asarray(system.domain.lo), np.asarray(system.domain.hi)
+        x = np.array([0.5 * (lo + hi)])
+        x[0, 0] = hi[0] + 0.01  # just beyond the box, the outcome still open
+        track = Tracker(system, rules, 1)
+        track.observe(x, 0)
+        assert track.left.all() and not track.decided.any()
+        assert bool(track.out.any()) is adversary

@@ -43,8 +43,6 @@ class NarrowPassage10D(PassageScene):
     #: DeepReach's slice [-6, -1.4, 0, 6.5, 0, -6, 1.4, -pi, 0, 0] over car 1's position,
     #: with car 2's speed 0 raised to the limit v_min = 0.001 (0 is outside the domain).
     plot_slice: ClassVar = {2: 0.0, 3: 6.5, 4: 0.0, 5: -6.0, 6: 1.4, 7: -math.pi, 8: 0.001, 9: 0.0}
-    vehicles: ClassVar = {"car 1": (0, 1), "car 2": (5, 6)}
-
     #: Each car's (x, y) axes, for the rollout figures.
     vehicles: ClassVar = {"car 1": (0, 1), "car 2": (5, 6)}
     #: Cruise speed of the nominal controllers [m/s].
