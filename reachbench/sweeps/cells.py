@@ -160,7 +160,9 @@ def reference_request(request: RunSpec, out: Path, threads: int | None) -> RunSp
     """
     shared = tuple(s for s in request.solvers if s in SHARED_SOLVERS)
     ref = request.reference_plan
-    keep = ref if ref is not None and (ref.kind == "projection" or ref.solver in shared) else None
+    # a projection's or bound's low solves, or a shared solver's own solution
+    keep = ref if ref is not None and (ref.kind in ("projection", "bounds")
+                                       or ref.solver in shared) else None
     if not shared and keep is None:
         return None
     options = {**request.options, "threads": threads or request.options.get("threads")}
@@ -194,6 +196,8 @@ def prepare_reference(request: RunSpec) -> dict[str, Any]:
         ctx = execute(request, ())
     solved = sorted(k for k, v in ctx.manifest.items()
                     if isinstance(v, dict) and v.get("cache_hit") is False)
+    solved += [s["key"] for s in ctx.manifest.get("reference", {}).get("low_solves", [])
+               if s.get("cache_hit") is False]  # a projection's or bound's low solves
     return {"out": str(ctx.out), "solved": solved, "seconds": time.perf_counter() - started,
             "pid": os.getpid()}
 

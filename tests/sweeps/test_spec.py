@@ -171,3 +171,20 @@ def test_help_imports_neither_dask_nor_torch():
             "print(sorted(m for m in ('dask', 'distributed', 'torch', 'numba') if m in sys.modules))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip().splitlines()[-1] == "[]"
+
+
+def test_a_bound_reference_is_solved_once_before_the_cells(run_command, tmp_path):
+    """The shared run of a problem scored against a bound solves the bound's members."""
+    from reachbench.sweeps import cells
+
+    args = run_command.parser.parse_args(
+        ["integrator2d", "--solvers", "neural", "--reference", "slabs", "--profile", "ci",
+         "--results", str(tmp_path / "r"), "--out", str(tmp_path / "cell")])
+    shared = cells.reference_request(run_command.build(args), tmp_path / "sweep", 1)
+    assert shared is not None and shared.solvers == ()
+    assert shared.reference_plan.kind == "bounds" and shared.reference_plan.name == "slabs"
+    done = cells.prepare_reference(shared)
+    assert len(list((tmp_path / "r" / "cache" / "grid").rglob("*.npz"))) >= 2  # both slabs
+    again = cells.prepare_reference(shared)
+    # the two slabs are one 1-D problem: solved once, the second a cache hit
+    assert done["solved"] == ["slabs/x1"] and again["solved"] == []
