@@ -64,9 +64,12 @@ SYSTEM_PROFILES: dict[tuple[str, str], dict] = {
     ("quick", "collision9d"): {"prior_steps": 2000, "curriculum_fraction": 0.2},
     # The 10-D narrow passage (issue 12): quick's 3 x 128 net and loss with 8k points and
     # 16k steps, sized by a timing (0.17 s CPU a step on one thread, 100 steps, machine
-    # loaded 10 deep): about 45 minutes on one idle thread, within the 60-minute budget on
-    # two. Its accuracy is not measured yet (see /work/notes/issue12-docs.md).
-    ("quick", "narrowpassage10d"): {"points": 8000, "steps": 16000},
+    # loaded 10 deep; about 45 minutes on one idle thread, within the 60-minute budget
+    # on two), started like the 9-D game from its bound (2,000 warm-start steps fitting
+    # the single-car values max(V_car1, V_car2); run with --reference single-car, the
+    # default) with a short curriculum. Measured in reports/BENCHMARKS.md.
+    ("quick", "narrowpassage10d"): {"points": 8000, "steps": 16000, "prior_steps": 2000,
+                                    "curriculum_fraction": 0.2},
     # The paper's schedule for Sec. V-D (60k pretraining + 100k, 3 x 512): a GPU job
     # (the paper reports 25 hours).
     ("paper", "narrowpassage10d"): {"pretrain_steps": 60000, "steps": 100000},
