@@ -42,7 +42,7 @@ from .forms import ModelSpec, ValueModel, value_and_derivatives
 from .losses import hji_residual, training_loss
 from .sampling import Sampler
 from .schedule import learning_rate
-from .warm_start import Prior, prior_loss, prior_targets
+from .warm_start import Prior, PriorPool, prior_loss
 
 log = logging.getLogger(__name__)
 
@@ -150,6 +150,7 @@ class _Run:
     def __init__(self, system, problem, config, workdir, seed, device, metadata,
                  prior=None) -> None:
         self.system, self.problem, self.config, self.prior = system, problem, config, prior
+        self.pool: PriorPool | None = None  # built at the first warm-start step
         self.workdir, self.seed, self.device, self.metadata = workdir, int(seed), device, metadata
         self.model = build_model(system, problem, config, seed, device)
         self.optimizer = torch.optim.Adam(self.model.parameters(), lr=config.lr)
@@ -266,8 +267,15 @@ class _Run:
 
     def _warm_start_step(self) -> tuple[float, float, float]:
         """One supervised step towards the prior (logged in the boundary column)."""
-        x, tau = self.sampler.sample(self.step, self.seed)
-        target = prior_targets(self.prior, x, tau)
+        from .sampling import step_generator
+
+        if self.pool is None:
+            started = time.perf_counter()
+            self.pool = PriorPool(self.prior, self.sampler, self.seed, self.config.points)
+            log.info("warm start: the prior at %d states took %.1f s",
+                     self.pool.x.shape[0], time.perf_counter() - started)
+        g = step_generator(self.seed, self.step, self.device)
+        x, tau, target = self.pool.batch(g, self.config.points)
         self.optimizer.zero_grad(set_to_none=True)
         loss = prior_loss(self.model(x, tau), target, self.config.loss)
         loss.backward()

@@ -4,8 +4,10 @@ A decomposition (the union of pairwise Air3D BRTs for the 9-D three-vehicle game
 the single-car sets for the 10-D passage) is a good first guess at a high-dimensional
 value function, and the DeepReach paper's discussion points at starting from one. The
 first ``prior_steps`` steps of a training run minimise ``mean |V(x, tau) - prior(x, tau)|``
-over uniform states and times in the whole window; the HJI residual steps that follow
-are unchanged, so the trained network answers to the PDE, not to the prior.
+over uniform states and times in the whole window (batches drawn from a pool of
+:data:`POOL_FACTOR` times a step's points, evaluated once: :class:`PriorPool`); the
+HJI residual steps that follow are unchanged, so the trained network answers to the
+PDE, not to the prior.
 
 The prior is any callable ``prior(x, tau) -> values`` on numpy arrays (``(N, n)``
 states, ``(N,)`` times-to-go). :func:`timed` builds one from an object with a
@@ -48,6 +50,34 @@ def timed(reference, times) -> Prior:
         return out
 
     return prior
+
+
+#: Samples of the prior drawn once per run, per sample of a step: a step draws its batch
+#: from this pool. The prior is an interpolation of grid solutions (a 5-D one costs
+#: about 20 us a point), far slower than a training step if evaluated every step.
+POOL_FACTOR = 25
+
+
+class PriorPool:
+    """``POOL_FACTOR * points`` uniform states and times with the prior's values, fixed
+    per seed (so that a resumed run draws the same batches); :meth:`batch` draws one."""
+
+    def __init__(self, prior: Prior, sampler, seed: int, points: int) -> None:
+        from .sampling import step_generator
+
+        n = POOL_FACTOR * int(points)
+        g = step_generator(seed, -1, sampler.device)  # step -1: no training step's stream
+        u = torch.rand((n, sampler.lo.numel()), generator=g, device=sampler.device,
+                       dtype=sampler.dtype)
+        self.x = sampler.lo + u * sampler.span
+        self.tau = sampler.tau_max * torch.rand(n, generator=g, device=sampler.device,
+                                                dtype=sampler.dtype)
+        self.target = prior_targets(prior, self.x, self.tau)
+
+    def batch(self, g: torch.Generator, points: int):
+        """``(x, tau, target)``: ``points`` rows drawn with replacement by ``g``."""
+        idx = torch.randint(self.x.shape[0], (int(points),), generator=g, device=self.x.device)
+        return self.x[idx], self.tau[idx], self.target[idx]
 
 
 def prior_targets(prior: Prior, x: torch.Tensor, tau: torch.Tensor) -> torch.Tensor:

@@ -86,3 +86,24 @@ def test_a_run_warm_started_from_a_bound_records_it_in_the_cache_key(tmp_path):
     cfg_b = json.loads((tmp_path / "b" / "neural" / "config.json").read_text())
     assert cfg_a["training"]["prior_steps"] == 20 and cfg_a["steps_done"] == 220
     assert cfg_a["cache_key"] != cfg_b["cache_key"]
+
+
+def test_a_run_killed_during_the_warm_start_resumes_to_the_same_weights(tmp_path):
+    import torch
+
+    system = make_system("integrator1d")
+    prior = _target(system)
+    config = neural.resolve_profile("ci", {"prior_steps": "30", "steps": "20",
+                                           "checkpoint_every": "10"})
+    full = neural.train(system, config, tmp_path / "full", seed=3, prior=prior)
+
+    def die(step, model):
+        if step == 25:
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        neural.train(system, config, tmp_path / "cut", seed=3, prior=prior, on_step=die)
+    resumed = neural.train(system, config, tmp_path / "cut", seed=3, prior=prior, resume=True)
+    assert resumed.resumed_from == 20  # inside the warm start: the pool is rebuilt alike
+    for (name, a), b in zip(full.model.state_dict().items(), resumed.model.state_dict().values()):
+        assert torch.equal(a, b), name
