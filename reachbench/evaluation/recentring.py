@@ -32,6 +32,10 @@ class Recentred:
     def gradient(self, x, tau, **kw):
         return self.model.gradient(self.system.recentre(x), tau, **kw)
 
+    def map_inner(self, fn) -> "Recentred":
+        """The same recentring around ``fn(model)`` (rollouts swap in a faster field)."""
+        return Recentred(fn(self.model), self.system)
+
     def extrapolated(self, x) -> np.ndarray:
         from reachbench.evaluation.rollouts import outside_domain
 

@@ -135,7 +135,6 @@ def gradient_field(model: Any) -> Any:
     from reachbench.core.nested import NestedValue
     from reachbench.core.projection import ProjectedValue
     from reachbench.core.value import ValueFunction
-    from reachbench.evaluation.recentring import Recentred
 
     if isinstance(model, ValueFunction):
         return GridGradient(model)
@@ -145,9 +144,8 @@ def gradient_field(model: Any) -> Any:
         return ProjectedValue(_FastLow(model.low), model.projection)
     if isinstance(model, BoundValue):
         return BoundValue([gradient_field(m) for m in model.members], model.side, model.names)
-    if isinstance(model, Recentred):
-        return Recentred(gradient_field(model.model), model.system)
-    return model
+    inner = getattr(model, "map_inner", None)  # a wrapper (recentring): speed up what it wraps
+    return inner(gradient_field) if callable(inner) else model
 
 
 def wrap(system, x: np.ndarray) -> np.ndarray:
