@@ -42,7 +42,7 @@ from .forms import ModelSpec, ValueModel, value_and_derivatives
 from .losses import hji_residual, training_loss
 from .sampling import Sampler
 from .schedule import learning_rate
-from .warm_start import Prior, PriorPool, prior_loss
+from .warm_start import Prior, PriorPool, supervised_step
 
 log = logging.getLogger(__name__)
 
@@ -150,7 +150,7 @@ class _Run:
     def __init__(self, system, problem, config, workdir, seed, device, metadata,
                  prior=None) -> None:
         self.system, self.problem, self.config, self.prior = system, problem, config, prior
-        self.pool: PriorPool | None = None  # built at the first warm-start step
+        self.pool: PriorPool | None = None  # the prior's samples, at the first warm-start step
         self.workdir, self.seed, self.device, self.metadata = workdir, int(seed), device, metadata
         self.model = build_model(system, problem, config, seed, device)
         self.optimizer = torch.optim.Adam(self.model.parameters(), lr=config.lr)
@@ -267,22 +267,12 @@ class _Run:
 
     def _warm_start_step(self) -> tuple[float, float, float]:
         """One supervised step towards the prior (logged in the boundary column)."""
-        from .sampling import step_generator
-
         if self.pool is None:
-            started = time.perf_counter()
             self.pool = PriorPool(self.prior, self.sampler, self.seed, self.config.points)
-            log.info("warm start: the prior at %d states took %.1f s",
-                     self.pool.x.shape[0], time.perf_counter() - started)
-        g = step_generator(self.seed, self.step, self.device)
-        x, tau, target = self.pool.batch(g, self.config.points)
-        self.optimizer.zero_grad(set_to_none=True)
-        loss = prior_loss(self.model(x, tau), target, self.config.loss)
-        loss.backward()
-        value = float(loss.detach())
+        value = supervised_step(self.model, self.optimizer, self.pool, self.seed, self.step,
+                                self.config)
         if not math.isfinite(value):
             self._diverged(f"the loss is {value}")
-        self.optimizer.step()
         return value, 0.0, value
 
     def execute(self, resume: bool, progress: bool, on_step) -> TrainResult:

@@ -17,10 +17,15 @@ solutions, by linear interpolation between its saved times.
 
 from __future__ import annotations
 
+import logging
+import math
+import time
 from collections.abc import Callable
 
 import numpy as np
 import torch
+
+log = logging.getLogger(__name__)
 
 Prior = Callable[[np.ndarray, np.ndarray], np.ndarray]
 
@@ -72,7 +77,10 @@ class PriorPool:
         self.x = sampler.lo + u * sampler.span
         self.tau = sampler.tau_max * torch.rand(n, generator=g, device=sampler.device,
                                                 dtype=sampler.dtype)
+        started = time.perf_counter()
         self.target = prior_targets(prior, self.x, self.tau)
+        log.info("warm start: the prior at %d states took %.1f s", n,
+                 time.perf_counter() - started)
 
     def batch(self, g: torch.Generator, points: int):
         """``(x, tau, target)``: ``points`` rows drawn with replacement by ``g``."""
@@ -95,3 +103,22 @@ def prior_loss(v: torch.Tensor, target: torch.Tensor, kind: str) -> torch.Tensor
     """Mean ``|V - prior|`` (``l1``) or its square (``l2``)."""
     r = v - target
     return r.abs().mean() if kind == "l1" else (r * r).mean()
+
+
+def supervised_step(model, optimizer, pool: PriorPool, seed: int, step: int, config) -> float:
+    """One optimiser step of ``mean |V - prior|`` on a batch from ``pool``; the loss.
+
+    The batch is drawn by the step's own generator (:func:`neural.sampling.step_generator`),
+    so a resumed run repeats it. A non-finite loss takes no step; the caller stops.
+    """
+    from .sampling import step_generator
+
+    g = step_generator(seed, step, pool.x.device)
+    x, tau, target = pool.batch(g, config.points)
+    optimizer.zero_grad(set_to_none=True)
+    loss = prior_loss(model(x, tau), target, config.loss)
+    loss.backward()
+    value = float(loss.detach())
+    if math.isfinite(value):
+        optimizer.step()
+    return value
