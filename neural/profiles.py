@@ -56,19 +56,22 @@ SYSTEM_PROFILES: dict[tuple[str, str], dict] = {
     # profile's 3 x 512 net and 65k points). Taken from the paper, not tuned here (a GPU
     # job; the paper reports 20 hours).
     ("paper", "collision9d"): {"pretrain_steps": 60000, "steps": 100000},
-    # The 9-D game on a CPU (issue 11): quick's net, points and 12k PDE steps, started
-    # from the pairwise bound (2,000 warm-start steps fitting the union of the three
-    # pairwise values; run with --reference pairwise) and a short curriculum (20 %, the
-    # guess already spans every time). Against quick as it is (no warm start, the
-    # calibration in reports/BENCHMARKS.md "The 9-D three-vehicle game").
-    ("quick", "collision9d"): {"prior_steps": 2000, "curriculum_fraction": 0.2},
-    # The 10-D narrow passage (issue 12): quick's 3 x 128 net and loss with 8k points and
-    # 16k steps, sized by a timing (0.17 s CPU a step on one thread, 100 steps, machine
-    # loaded 10 deep; about 45 minutes on one idle thread, within the 60-minute budget
-    # on two), started like the 9-D game from its bound (2,000 warm-start steps fitting
-    # the single-car values max(V_car1, V_car2); run with --reference single-car, the
-    # default) with a short curriculum. Measured in reports/BENCHMARKS.md.
-    ("quick", "narrowpassage10d"): {"points": 8000, "steps": 16000, "prior_steps": 2000,
+    # The 9-D game on a CPU (issue 11): quick's net and 5k points, started from the
+    # pairwise bound (2,000 warm-start steps fitting the union of the three pairwise
+    # values; --reference pairwise, the default) and a short curriculum (20 %: the guess
+    # already spans every time), then 6,000 PDE steps (half of quick's: a 9-D step costs
+    # about 0.2-0.27 s on one thread, so the whole fits the 30-minute budget). Against
+    # quick as it is (no warm start, 12k steps: the calibration in reports/BENCHMARKS.md
+    # "The 9-D three-vehicle game").
+    ("quick", "collision9d"): {"prior_steps": 2000, "steps": 6000, "curriculum_fraction": 0.2},
+    # The 10-D narrow passage (issue 12): quick's 3 x 128 net and loss, started like the
+    # 9-D game from its bound (2,000 warm-start steps fitting the single-car values
+    # max(V_car1, V_car2); run with --reference single-car, the default) with a short
+    # curriculum, then 7,000 PDE steps of 6,000 points. Sized by a timing: 0.44 s a PDE
+    # step of 8,000 points on one thread sharing 2 cores with two others (the cost grows
+    # with the points and the 10 input derivatives), so about 45 minutes there, within the
+    # 60-minute budget. Measured in reports/BENCHMARKS.md.
+    ("quick", "narrowpassage10d"): {"points": 6000, "steps": 7000, "prior_steps": 2000,
                                     "curriculum_fraction": 0.2},
     # The paper's schedule for Sec. V-D (60k pretraining + 100k, 3 x 512): a GPU job
     # (the paper reports 25 hours).

@@ -204,12 +204,15 @@ def _keep_inputs(inputs, over, record, live, u, act, k) -> None:
 
 def scenario_study(system, model, *, samples: int, rng: np.random.Generator,
                    duration: float | None = None, dt: float = DEFAULT_DT, margin: float = 0.1,
-                   tau: str = "horizon", chunk: int = 100_000) -> dict[str, Any]:
+                   tau: str = "horizon", chunk: int = 100_000,
+                   max_filtered: int = 5_000) -> dict[str, Any]:
     """The filter on random scenarios: feasible starts that collide without it.
 
     Draws ``samples`` states uniformly over the domain, keeps those the model marks
     feasible (``V(x, T) <= 0``), rolls them out with the nominal controller alone and
-    keeps the ones that collide, then rolls those out filtered.
+    keeps the ones that collide, then rolls those out filtered. The filtered rollouts
+    (the model's gradient at every step: the costly part in 10-D) take the first
+    ``max_filtered`` of each set, in draw order (a uniform subsample).
 
     Returns
     -------
@@ -228,9 +231,10 @@ def scenario_study(system, model, *, samples: int, rng: np.random.Generator,
     starts = x[values <= 0]
     log.info("safety filter: %d of %d sampled states marked feasible", starts.shape[0], samples)
     nominal = simulate_filtered(system, starts, None, duration=duration, dt=dt)
-    bad = starts[nominal.collided]
+    bad = starts[nominal.collided][:max_filtered]
     saved = simulate_filtered(system, bad, model, duration=duration, dt=dt, margin=margin, tau=tau)
-    every = simulate_filtered(system, starts, model, duration=duration, dt=dt, margin=margin, tau=tau)
+    every = simulate_filtered(system, starts[:max_filtered], model, duration=duration, dt=dt,
+                              margin=margin, tau=tau)
     return {"sampled": samples, "feasible": int(starts.shape[0]), "margin": margin, "tau": tau,
             "nominal": nominal.summary(), "filtered": saved.summary(),
             "filtered_all": every.summary()}

@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Regenerate the committed 9-D example (DeepReach Fig. 3): the `quick` profile for
 # collision9d (3 x 128, 5k points, 2k warm-start steps from the pairwise bound, then
-# 12k PDE steps, one CPU thread) verified against the pairwise inner bound (the three
+# 6k PDE steps, one CPU thread) verified against the pairwise inner bound (the three
 # pair games on 101^3 nodes each, each solved twice: the error bar), the three-way
 # region, and rollouts against both the network's own pursuer and the pairwise one.
 # Only the numbers, the reports and the PNGs are copied here.

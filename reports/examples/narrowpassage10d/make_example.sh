@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Regenerate the committed 10-D example (DeepReach Fig. 4): the `quick` profile for
-# narrowpassage10d (3 x 128, 8k points, 2k warm-start steps from the single-car bound,
-# then 16k PDE steps; under an hour on one CPU thread) verified against the single-car
+# narrowpassage10d (3 x 128, 6k points, 2k warm-start steps from the single-car bound,
+# then 7k PDE steps; under an hour on one CPU thread) verified against the single-car
 # outer bound (car5d on 31x15x21x15x11 nodes, float32, solved twice: the error bar),
 # rollouts from the states it marks feasible, and the safety-filter study.
 # Only the numbers, the reports and the PNGs are copied here.
@@ -11,7 +11,8 @@ RUN=${RUN:-results/runs/narrowpassage10d-example}
 DEST=reports/examples/narrowpassage10d
 
 reachbench run narrowpassage10d --solvers neural --profile quick --reference single-car \
-    --dtype float32 --eval-samples 200000 --rollout-samples 5000 --threads 1 \
+    --dtype float32 --eval-samples 200000 --rollout-samples 5000 --rollout-rounds 1 \
+    --rollout-dt 0.01 --threads 1 \
     --out "$RUN" --overwrite "$@"
 
 rm -rf "$DEST/figures"
