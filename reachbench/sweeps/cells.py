@@ -202,6 +202,16 @@ def prepare_reference(request: RunSpec) -> dict[str, Any]:
             "pid": os.getpid()}
 
 
+def recorded_seconds(folder) -> float:
+    """The stage times a finished cell's manifest records (0 when unreadable): what a
+    skipped cell took when it ran, so that a resumed sweep's table keeps it."""
+    try:
+        timings = json.loads((Path(folder) / "manifest.json").read_text()).get("timings", {})
+        return float(sum(float(v) for v in timings.values()))
+    except (OSError, ValueError, TypeError, AttributeError):
+        return 0.0
+
+
 def run_cell(request: RunSpec) -> dict[str, Any]:
     """Run one cell (a whole ``reachbench run``); where it went and how long it took."""
     from reachbench import pipeline

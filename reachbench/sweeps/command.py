@@ -117,7 +117,10 @@ def cmd_sweep(args, command) -> int:
     if args.report_only:
         if not resumed:
             raise UsageError(f"--out {out}: holds no sweep yet; run the sweep first")
+        from reachbench.sweeps.cells import recorded_seconds
+
         done = [engine.CellResult(p.cell.name, "skipped" if p.finished else "pending",
+                                  recorded_seconds(p.request.out) if p.finished else 0.0,
                                   out=str(p.request.out)) for p in planned]
         written = write_outputs(out, spec, done)
         print(written["summary"])

@@ -119,9 +119,10 @@ def run(planned: Sequence[PlannedCell], out: Path, *, scheduler: str | None = No
         Called in this process as each cell ends, in the order they end.
     """
     require_dask()
-    from reachbench.sweeps.cells import run_cell
+    from reachbench.sweeps.cells import recorded_seconds, run_cell
 
-    results = {p.cell.name: CellResult(p.cell.name, "skipped", out=str(p.request.out))
+    results = {p.cell.name: CellResult(p.cell.name, "skipped",
+                                       recorded_seconds(p.request.out), out=str(p.request.out))
                for p in planned if p.finished}
     todo = [p for p in planned if not p.finished]
     if results:

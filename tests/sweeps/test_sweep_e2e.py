@@ -123,7 +123,9 @@ def test_a_rerun_skips_finished_cells_and_runs_only_the_rest(swept, capsys):
     stamps = {p.parent.name: p.stat().st_mtime_ns for p in (out / "cells").glob("*/manifest.json")}
     assert cli.main(args) == 0
     assert "4 of 4 cells finished earlier; skipped" in capsys.readouterr().err
-    assert set(pd.read_csv(out / "cells.csv")["status"]) == {"skipped"}
+    skipped = pd.read_csv(out / "cells.csv")
+    assert set(skipped["status"]) == {"skipped"}
+    assert (skipped["seconds"] > 0).all()  # what each took when it ran, from its manifest
     shutil.rmtree(out / "cells" / "activation-relu_seed-0")
     assert cli.main(args[:-2] + ["--report-only"]) == 0  # a report of the finished ones
     assert pd.read_csv(out / "cells.csv")["status"].tolist().count("pending") == 1
