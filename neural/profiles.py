@@ -35,10 +35,10 @@ PROFILES: dict[str, TrainingConfig] = {
                          lr=1e-3, checkpoint_every=50, log_every=10),
     # One cell of a CPU sweep (reachbench sweep; the activation study of
     # reports/examples/activation-sweep): quick's network and schedule with 2,000 points
-    # a step and 4,000 steps (a third of each), about 200 s a cell on one idle thread
-    # (38 ms a step; the evaluation about a minute), so that 20 cells take about 40
-    # minutes with two one-thread workers, well inside the 90 (reports/
-    # BENCHMARKS.md, "Sweeps"). Less accurate than quick: compare settings with it.
+    # a step and 4,000 steps (a third of each). Measured: 372 s a cell (training 337 s)
+    # with two one-thread workers alone on 2 cores, so 20 cells take about 62 minutes,
+    # inside the 90 (reports/BENCHMARKS.md, "Sweeps"). Less accurate than
+    # quick: compare settings with it.
     "sweep": TrainingConfig(
         points=2000, steps=4000, curriculum_fraction=0.7, time_margin=0.1, lr=1e-4,
         lr_schedule="cosine", lr_decay_fraction=0.5, lr_final_ratio=0.05, negative_weight=4.0,
