@@ -56,14 +56,10 @@ SYSTEM_PROFILES: dict[tuple[str, str], dict] = {
     # profile's 3 x 512 net and 65k points). Taken from the paper, not tuned here (a GPU
     # job; the paper reports 20 hours).
     ("paper", "collision9d"): {"pretrain_steps": 60000, "steps": 100000},
-    # The 9-D game on a CPU (issue 11): quick's net and 5k points, started from the
-    # pairwise bound (2,000 warm-start steps fitting the union of the three pairwise
-    # values; --reference pairwise, the default) and a short curriculum (20 %: the guess
-    # already spans every time), then 6,000 PDE steps (half of quick's: a 9-D step costs
-    # about 0.2-0.27 s on one thread, so the whole fits the 30-minute budget). Against
-    # quick as it is (no warm start, 12k steps: the calibration in reports/BENCHMARKS.md
-    # "The 9-D three-vehicle game").
-    ("quick", "collision9d"): {"prior_steps": 2000, "steps": 6000, "curriculum_fraction": 0.2},
+    # No ("quick", "collision9d") entry: quick as it is measured best on the 9-D game so
+    # far. A warm start from the pairwise bound (prior_steps=2000, curriculum 0.2, then
+    # 4,000 of 6,000 PDE steps) left twice the certainly false-safe volume of quick's 12k
+    # PDE steps (reports/BENCHMARKS.md, "The 9-D three-vehicle game, second session").
     # The 10-D narrow passage (issue 12): quick's 3 x 128 net and loss, started like the
     # 9-D game from its bound (2,000 warm-start steps fitting the single-car values
     # max(V_car1, V_car2); run with --reference single-car, the default) with a short

@@ -22,11 +22,10 @@ def test_refinements_name_real_fields_and_overrides_still_win():
     assert resolve("paper", {"steps": "5"}, system="collision9d").steps == 5
 
 
-def test_quick_warm_starts_from_the_pairwise_bound_which_is_the_default_reference():
+def test_the_default_reference_is_the_pairwise_bound_a_warm_start_needs():
     from reachbench.core.systems import make_system
     from reachbench.harness.reference_plan import plan
 
-    cfg = resolve("quick", system="collision9d")
-    assert cfg.prior_steps > 0 and cfg.total_steps == cfg.prior_steps + cfg.steps
-    # the run's default reference is the bound the warm start needs
+    # quick as it is (measured better than its warm-started variant so far)
+    assert resolve("quick", system="collision9d") == PROFILES["quick"]
     assert plan(make_system("collision9d"), ("neural",), None).name == "pairwise"

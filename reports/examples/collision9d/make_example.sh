@@ -1,9 +1,11 @@
 #!/usr/bin/env bash
-# Regenerate the committed 9-D example (DeepReach Fig. 3): the `quick` profile for
-# collision9d (3 x 128, 5k points, 2k warm-start steps from the pairwise bound, then
-# 6k PDE steps, one CPU thread) verified against the pairwise inner bound (the three
-# pair games on 101^3 nodes each, each solved twice: the error bar), the three-way
-# region, and rollouts against both the network's own pursuer and the pairwise one.
+# Regenerate the committed 9-D example (DeepReach Fig. 3): the `quick` profile as it is
+# (3 x 128, 5k points, 12k steps; about 55 min on one busy CPU thread) trained on
+# collision9d, verified against the pairwise inner bound (the three pair games on 101^3
+# nodes each, each solved twice: the error bar), the three-way region, and rollouts
+# against both the network's own pursuer and the pairwise one. (The committed files came
+# from the same settings in two steps: training, then --checkpoint; rollouts before
+# recentring, see reports/BENCHMARKS.md.)
 # Only the numbers, the reports and the PNGs are copied here.
 set -euo pipefail
 cd "$(dirname "$0")/../../.."
