@@ -4,6 +4,9 @@
 # then 7k PDE steps; under an hour on one CPU thread) verified against the single-car
 # outer bound (car5d on 31x15x21x15x11 nodes, float32, solved twice: the error bar),
 # rollouts from the states it marks feasible, and the safety-filter study.
+# The committed files are the checkpoint at step 6,000 of the profile's 9,000 (the
+# session's time ended the training; benchmarks/checkpoint_to_model.py, then the same
+# command with --checkpoint), see reports/BENCHMARKS.md.
 # Only the numbers, the reports and the PNGs are copied here.
 set -euo pipefail
 cd "$(dirname "$0")/../../.."
