@@ -19,8 +19,8 @@ import numpy as np
 class Recentred:
     """``model`` queried at ``system.recentre(x)``: the same situation moved into its box.
 
-    :meth:`extrapolated` tells the rollouts where even the moved state lies outside
-    the domain box (the vehicles are then too far apart for it).
+    :meth:`extrapolated` tells the rollouts where even the moved state lies beyond
+    what the model knows (the vehicles are then too far apart for it).
     """
 
     def __init__(self, model, system) -> None:
@@ -37,9 +37,13 @@ class Recentred:
         return Recentred(fn(self.model), self.system)
 
     def extrapolated(self, x) -> np.ndarray:
+        """Where the moved state is beyond what ``model`` knows: its own test when it has
+        one (a pairwise bound: a pair image outside its pair's grid), else the domain box."""
         from reachbench.evaluation.rollouts import outside_domain
 
-        return outside_domain(self.system, self.system.recentre(x))
+        moved = self.system.recentre(x)
+        own = getattr(self.model, "extrapolated", None)
+        return own(moved) if callable(own) else outside_domain(self.system, moved)
 
 
 def recentred(system, model: Any) -> Any:

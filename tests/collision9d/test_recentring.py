@@ -63,3 +63,6 @@ def test_the_fast_gradient_field_of_a_bound_gives_the_same_numbers(game, bound_v
                                        rtol=1e-10, atol=1e-10)
             np.testing.assert_array_equal(fast.value(x, tau), field.value(x, tau))
         np.testing.assert_array_equal(fast.extrapolated(x), field.extrapolated(x))
+    # the bound is translation-invariant already: recentring keeps its own test
+    np.testing.assert_array_equal(recentred(game, bound_value).extrapolated(x),
+                                  bound_value.extrapolated(x))
