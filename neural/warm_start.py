@@ -99,24 +99,19 @@ def prior_targets(prior: Prior, x: torch.Tensor, tau: torch.Tensor) -> torch.Ten
     return torch.as_tensor(values, dtype=tau.dtype, device=tau.device)
 
 
-def prior_loss(v: torch.Tensor, target: torch.Tensor, kind: str) -> torch.Tensor:
-    """Mean ``|V - prior|`` (``l1``) or its square (``l2``)."""
-    r = v - target
-    return r.abs().mean() if kind == "l1" else (r * r).mean()
-
-
 def supervised_step(model, optimizer, pool: PriorPool, seed: int, step: int, config) -> float:
     """One optimiser step of ``mean |V - prior|`` on a batch from ``pool``; the loss.
 
     The batch is drawn by the step's own generator (:func:`neural.sampling.step_generator`),
     so a resumed run repeats it. A non-finite loss takes no step; the caller stops.
     """
+    from .losses import _norm  # the PDE term's norm: mean |r| (l1) or r^2 (l2)
     from .sampling import step_generator
 
     g = step_generator(seed, step, pool.x.device)
     x, tau, target = pool.batch(g, config.points)
     optimizer.zero_grad(set_to_none=True)
-    loss = prior_loss(model(x, tau), target, config.loss)
+    loss = _norm(model(x, tau) - target, config.loss)
     loss.backward()
     value = float(loss.detach())
     if math.isfinite(value):
