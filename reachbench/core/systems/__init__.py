@@ -12,13 +12,14 @@ from reachbench.core.systems.base import AbstractSystem, Box, ControlAffineSyste
 from reachbench.core.systems.collision6d import Collision6D
 from reachbench.core.systems.collision9d import Collision9D
 from reachbench.core.systems.cooperative import Cooperative3D
+from reachbench.core.systems.dubins3d import Dubins3D
 from reachbench.core.systems.narrow_passage import Car5D
 from reachbench.core.systems.narrowpassage10d import NarrowPassage10D
 
 SYSTEMS: dict[str, type[AbstractSystem]] = {
     cls.name: cls
     for cls in (Air3D, Collision6D, Collision9D, Cooperative3D, Integrator1D, Integrator2D,
-                Advection2D, ReachAvoid1D, Car5D, NarrowPassage10D)
+                Advection2D, ReachAvoid1D, Car5D, NarrowPassage10D, Dubins3D)
 }
 
 
@@ -80,6 +81,7 @@ __all__ = [
     "Collision9D",
     "Cooperative3D",
     "ControlAffineSystem",
+    "Dubins3D",
     "Integrator1D",
     "Integrator2D",
     "NarrowPassage10D",
