@@ -13,13 +13,15 @@ from reachbench.core.systems.collision6d import Collision6D
 from reachbench.core.systems.collision9d import Collision9D
 from reachbench.core.systems.cooperative import Cooperative3D
 from reachbench.core.systems.dubins3d import Dubins3D
+from reachbench.core.systems.multivehicle9d import MultiVehicle9D
 from reachbench.core.systems.narrow_passage import Car5D
 from reachbench.core.systems.narrowpassage10d import NarrowPassage10D
 
 SYSTEMS: dict[str, type[AbstractSystem]] = {
     cls.name: cls
     for cls in (Air3D, Collision6D, Collision9D, Cooperative3D, Integrator1D, Integrator2D,
-                Advection2D, ReachAvoid1D, Car5D, NarrowPassage10D, Dubins3D)
+                Advection2D, ReachAvoid1D, Car5D, NarrowPassage10D, Dubins3D,
+                MultiVehicle9D)
 }
 
 
@@ -84,6 +86,7 @@ __all__ = [
     "Dubins3D",
     "Integrator1D",
     "Integrator2D",
+    "MultiVehicle9D",
     "NarrowPassage10D",
     "ReachAvoid1D",
     "make_system",
