@@ -105,6 +105,11 @@ def check_results(text) -> Path:
     path = _flag_path("--results", text)
     if path.exists() and not path.is_dir():
         raise UsageError(f"--results {path}: is a file; point it at a folder (it holds cache/ and runs/)")
+    for part in ("cache", "runs", "sweeps"):
+        if (path / part).exists() and not (path / part).is_dir():
+            raise UsageError(f"--results {path}: {path / part} is a file, and it must be a "
+                             f"folder (reachbench keeps its {part} there); move it or choose "
+                             "another --results")
     _check_parents("--results", path)
     return path
 

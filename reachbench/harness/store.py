@@ -4,7 +4,16 @@ The key is a sha256 of canonical JSON holding everything that determines the
 numbers: system and parameters, grid, scheme, times, solver version, and a hash of
 the source files of the solver and of the system's definition (an edit to either
 invalidates the entry). Files are written atomically, and an entry is trusted only
-if its stored key matches the one asked for.
+if its stored key matches the one asked for and its arrays match the sha256 written
+with them (``content_sha256`` in its metadata), checked on every reuse: an entry
+changed after it was written (a tool rewriting a run's copy in place, a damaged disk)
+is reported in one line and computed again, never reused. Run folders get their own
+copy of an entry (:func:`private_copy`), never a hard link into the cache.
+
+Reading a finished entry takes no lock (entries appear by an atomic rename and are
+hashed), so a read-only cache serves every entry it holds; only a missing entry,
+which must be written, needs the lock, and on a read-only cache that is refused in
+one line (:class:`~reachbench.core.errors.ResourceError`).
 
 Several processes may share one cache (the workers of a sweep, two runs started side
 by side). Each entry has a lock file ``<key>.lock`` beside it: :meth:`ResultStore.claim`
@@ -35,8 +44,16 @@ from typing import Any
 from reachbench.core.errors import ResourceError
 from reachbench.core.hashing import digest
 from reachbench.core.value import ValueFunction
+from reachbench.harness.integrity import content_digest, file_digest
 
 log = logging.getLogger(__name__)
+
+#: The metadata key of an entry's content hash (see :func:`content_digest`).
+CONTENT_KEY = "content_sha256"
+#: errno values that mean "this folder cannot be written": read-only, no permission,
+#: full, over quota, or a path through a file.
+WRITE_ERRNOS = (errno.EROFS, errno.EACCES, errno.EPERM, errno.ENOSPC, errno.EDQUOT,
+                errno.ENOTDIR, errno.EEXIST)
 
 #: Locks this process holds, per thread: ``(lock path, thread id) -> depth`` (reentrant,
 #: so that ``put`` inside ``get_or_compute`` does not wait for itself).
@@ -63,30 +80,59 @@ class ResultStore:
         return self.path(kind, key).with_suffix(".lock")
 
     def get(self, kind: str, spec: Mapping[str, Any]) -> ValueFunction | None:
-        """The cached value function for ``spec``, or ``None`` (also for a bad file)."""
+        """The cached value function for ``spec``, or ``None`` (also for a bad file).
+
+        An entry is returned only if its stored key is ``spec``'s and its arrays
+        match their recorded sha256; anything else is a miss, with a one-line warning.
+        """
         key = digest(spec)
         path = self.path(kind, key)
-        if not path.exists():
+        if not path.is_file():
             return None
         try:
             vf = ValueFunction.load(path)
+            found = file_digest(path)
         except Exception as exc:  # a damaged entry is a miss, never a result
             log.warning("ignoring unreadable cache entry %s (%s)", path, exc)
             return None
         if vf.metadata.get("cache_key") != key:
             log.warning("ignoring cache entry %s: its stored key does not match", path)
             return None
+        expected = vf.metadata.get(CONTENT_KEY)
+        if expected != found:
+            why = ("has no content hash (an older reachbench wrote it)" if expected is None
+                   else "changed after it was written (its arrays no longer match their sha256)")
+            log.warning("ignoring cache entry %s: it %s; computing it again", path, why)
+            return None
         return vf
 
     def put(self, kind: str, spec: Mapping[str, Any], vf: ValueFunction) -> Path:
-        """Store ``vf`` under ``spec`` atomically; identical writers take turns."""
+        """Store ``vf`` under ``spec`` atomically, with its content hash; writers take turns.
+
+        Raises
+        ------
+        ResourceError
+            When the cache cannot be written (read-only, full): one line naming it.
+        """
         key = digest(spec)
         meta = dict(vf.metadata, cache_key=key, cache_spec=dict(spec))
+        meta[CONTENT_KEY] = content_digest(vf)
         stored = ValueFunction(vf.values, vf.times, vf.grid, meta)
         path = self.path(kind, key)
         with self.claim(kind, spec):
-            stored.save(path)
+            try:
+                stored.save(path)
+            except OSError as exc:
+                raise self._unwritable(exc, kind, key) from None
         return path
+
+    def _unwritable(self, exc: OSError, kind: str, key: str) -> Exception:
+        """The one-line error of a cache that refuses a write (the OSError itself if not)."""
+        if exc.errno not in WRITE_ERRNOS:
+            return exc
+        return ResourceError(f"the cache {self.root} cannot be written ({exc.strerror or exc}), "
+                             f"and entry {kind}/{key[:12]} is not in it; point --results at a "
+                             "writable folder with free space, or pass --no-cache")
 
     @contextlib.contextmanager
     def claim(self, kind: str, spec: Mapping[str, Any]) -> Iterator[None]:
@@ -102,7 +148,8 @@ class ResultStore:
             When the file system refuses locks (some network mounts): the message
             names the cache folder and the fix.
         """
-        lock = self.lock_path(kind, digest(spec))
+        key = digest(spec)
+        lock = self.lock_path(kind, key)
         held = (str(lock), threading.get_ident())
         with _HELD_GUARD:
             depth = _HELD.get(held, 0)
@@ -111,7 +158,10 @@ class ResultStore:
             if depth:  # this thread holds it already
                 yield
                 return
-            fd = _acquire(lock)
+            try:
+                fd = _acquire(lock)
+            except OSError as exc:
+                raise self._unwritable(exc, kind, key) from None
             try:
                 yield
             finally:
@@ -127,10 +177,18 @@ class ResultStore:
         """``(vf, hit)``: the cached entry, or ``compute()`` stored; computed once across processes.
 
         A process that finds the entry being computed by another waits for it and
-        returns the stored result (``hit=True``) instead of computing it again.
+        returns the stored result (``hit=True``) instead of computing it again. A
+        finished entry is read without the lock (so a read-only cache serves it).
         """
+        path = self.path(kind, digest(spec))
+        before = _stamp(path)
+        vf = self.get(kind, spec)
+        if vf is not None:
+            return vf, True
         with self.claim(kind, spec):
-            vf = self.get(kind, spec)
+            # looked at again only if another process wrote it meanwhile (one warning
+            # for an entry that is bad, not two)
+            vf = self.get(kind, spec) if _stamp(path) != before else None
             if vf is not None:
                 return vf, True
             self.put(kind, spec, compute())
@@ -139,6 +197,14 @@ class ResultStore:
                 raise ResourceError(f"cache entry {self.path(kind, digest(spec))} could not "
                                       "be read back after writing; check the disk")
             return stored, False
+
+
+def _stamp(path: Path) -> tuple[int, int] | None:
+    try:
+        st = os.stat(path)
+    except OSError:
+        return None
+    return st.st_ino, st.st_mtime_ns
 
 
 def _owner() -> dict[str, Any]:

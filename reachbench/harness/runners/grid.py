@@ -4,11 +4,10 @@ from __future__ import annotations
 
 import logging
 import os
-import shutil
 import time
-from pathlib import Path
 
 from reachbench.harness.context import RunContext, SolverRecord
+from reachbench.harness.integrity import private_copy
 from reachbench.core.hashing import digest, source_hash, system_source_hash
 
 log = logging.getLogger(__name__)
@@ -100,7 +99,7 @@ def coarse_shape(grid, level: int = 1) -> tuple[int, ...]:
 
 
 def coarse_solutions(store, system, grid, times, settings, problem: str, *, levels: int = 1,
-                     use_cache: bool = True, progress=False) -> list:
+                     use_cache: bool = True, progress=False, hits: list | None = None) -> list:
     """The problem solved again on ``levels`` coarser grids: the reference's own error bar.
 
     Level ``k`` holds about ``(2/3)**k`` of the nodes per axis (the intervals of a
@@ -108,7 +107,7 @@ def coarse_solutions(store, system, grid, times, settings, problem: str, *, leve
     periodic axes stay periodic. Each solve goes through :func:`cached_solve`, so the
     coarse solutions are cached like any ground truth. Returns the value functions,
     finest first (what :func:`reachbench.evaluation.reference_error.estimate_reference_error`
-    takes).
+    takes). ``hits``, when given, receives whether each came from the cache.
     """
     from reachbench.core.grid import Grid
 
@@ -117,9 +116,11 @@ def coarse_solutions(store, system, grid, times, settings, problem: str, *, leve
     out = []
     for level in range(1, levels + 1):
         shape = coarse_shape(grid, level)
-        vf, _, _ = cached_solve(store, system, Grid.for_system(system, shape), times, settings,
-                                problem, use_cache=use_cache, progress=progress)
+        vf, _, hit = cached_solve(store, system, Grid.for_system(system, shape), times, settings,
+                                  problem, use_cache=use_cache, progress=progress)
         out.append(vf)
+        if hits is not None:
+            hits.append(hit)
     return out
 
 
@@ -137,11 +138,13 @@ def check_reference(ctx: RunContext, name: str, spec) -> None:
     settings = settings_from_options(spec.options)
     problem = spec.options.get("problem") or spec.system.default_problem
     started = time.perf_counter()
+    hits: list[bool] = []
     ctx.reference_checks[name] = coarse_solutions(
         ctx.store, spec.system, spec.grid, spec.times, settings, problem,
-        use_cache=spec.use_cache, progress=spec.progress)
+        use_cache=spec.use_cache, progress=spec.progress, hits=hits)
     shape = "x".join(map(str, ctx.reference_checks[name][0].grid.shape))
-    ctx.note(f"reference check: {name} solved again on {shape} "
+    how = "its coarser solve on {} reused from the cache" if all(hits) else "solved again on {}"
+    ctx.note(f"reference check: {name} {how.format(shape)} "
              f"({time.perf_counter() - started:.1f} s) for its own error bar")
 
 
@@ -178,7 +181,8 @@ def run(ctx: RunContext) -> None:
     target = folder / "value.npz"
     cached = ctx.store.path("grid", key)
     if ctx.request.use_cache and cached.exists():  # the entry this run read or wrote
-        _link_or_copy(cached, target)
+        # its own copy (or a reflink): rewriting the run's file must never reach the cache
+        private_copy(cached, target)
     else:  # --no-cache: this run's own solve, whatever the cache holds
         vf.save(target)
     meta = vf.metadata
@@ -228,9 +232,3 @@ def rollout_field(ctx: RunContext, vf) -> None:
              f"({'x'.join(map(str, grid.shape))}, {'reused' if hit else 'solved'}, "
              f"{seconds:.1f} s)")
 
-
-def _link_or_copy(src: Path, dst: Path) -> None:
-    try:
-        os.link(src, dst)
-    except OSError:
-        shutil.copyfile(src, dst)

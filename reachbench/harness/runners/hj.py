@@ -20,7 +20,6 @@ import json
 import logging
 import math
 import os
-import shutil
 import subprocess
 import sys
 import tempfile
@@ -30,10 +29,11 @@ import numpy as np
 
 from reachbench.core.errors import Diverged, ResourceError, UsageError
 from reachbench.core.hashing import digest, source_hash, system_source_hash
-from reachbench.core.systems import ControlAffineSystem
+from reachbench.core.systems import ControlAffineSystem, spec_entry
 from reachbench.core.value import ValueFunction
 from reachbench.harness.context import RunContext, SolverRecord
 from reachbench.harness.solvers import SOLVERS
+from reachbench.harness.integrity import private_copy
 
 log = logging.getLogger(__name__)
 
@@ -79,6 +79,10 @@ def validate_options(request) -> None:
         raise UsageError(f"--solvers {NAME}: {system.name} has input bounds that depend on the "
                          "state, and hj_reachability's input sets are constant boxes; drop "
                          f"{NAME} from --solvers")
+    if spec_entry(system).get("spec", "") is None:
+        raise UsageError(f"--solvers {NAME}: {system.name} was handed over in Python, and the "
+                         f"{NAME} worker process re-creates its system by name; give it as "
+                         "FILE.py:CLASS or drop hj")
     _problem(request)
     checks = (("accuracy", "very_high", ACCURACIES), ("dtype", "float64", ("float64", "float32")),
               ("dissipation", "global", ("global",)))
@@ -158,6 +162,8 @@ def cache_spec(request) -> dict:
         "versions": peer_versions(),
         "adapter_source": source_hash([here / "hj_worker.py"]),
         "system": system.name,
+        # an outside system: the worker process re-creates it from its spec
+        **{f"system_{k}": v for k, v in spec_entry(system).items()},
         "system_source": system_source_hash(system),
         "parameters": system.parameters(),
         "grid": request.grid.to_dict(),
@@ -218,11 +224,8 @@ def run(ctx: RunContext) -> None:
     ctx.models[NAME] = vf
     target = ctx.solver_dir(NAME) / "value.npz"
     cached = ctx.store.path(NAME, key)
-    if req.use_cache and cached.exists():
-        try:
-            os.link(cached, target)
-        except OSError:
-            shutil.copyfile(cached, target)
+    if req.use_cache and cached.exists():  # its own copy: never a link into the cache
+        private_copy(cached, target)
     else:
         vf.save(target)
     ctx.add_metric(NAME, "solve_time", meta["wall_time_s"], "s")
