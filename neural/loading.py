@@ -54,7 +54,8 @@ def load_native(path: str | os.PathLike, system=None, problem: str | None = None
         check_config_hash(cfg, where)
     damage = _damage(path, cfg, where, verified)
     try:
-        trained = make_system(cfg["system"], cfg["parameters"])
+        # an outside system is re-created from its spec (reachbench.core.systems.external)
+        trained = make_system(cfg.get("system_spec") or cfg["system"], cfg["parameters"])
         spec = ModelSpec(**cfg["spec"])
         if system is None:
             system = trained

@@ -36,10 +36,28 @@ def system_source_hash(system: Any) -> str:
     """Hash of every module that defines a class ``system`` is built from (and of the base).
 
     The whole class hierarchy counts: an edit to a shared parent (say the parameters of
-    the Dubins games) changes every system derived from it.
+    the Dubins games) changes every system derived from it. A system from outside the
+    package (a user's file or package) counts its own modules the same way: an edit
+    to the user's file changes the key.
+
+    Raises
+    ------
+    UsageError
+        For a class without a source file (defined in a notebook cell or ``exec``):
+        nothing would notice an edit of it.
     """
+    from reachbench.core.errors import UsageError
     from reachbench.core.systems import base
 
-    files = {inspect.getsourcefile(cls) for cls in type(system).__mro__
-             if cls.__module__.startswith("reachbench.core.systems")}
+    files = set()
+    for cls in type(system).__mro__:
+        if cls.__module__ in ("builtins", "abc"):
+            continue
+        try:
+            files.add(inspect.getsourcefile(cls))
+        except (TypeError, OSError):
+            files.add(None)
+        if None in files:
+            raise UsageError(f"system {cls.__qualname__} has no source file to key cached "
+                             "results by; define it in a .py file, or run without the cache")
     return source_hash(files | {inspect.getsourcefile(base)})

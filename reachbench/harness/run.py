@@ -15,6 +15,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 from reachbench.core.io import write_json
+from reachbench.core.systems import spec_entry
 from reachbench.harness import references
 from reachbench.harness.context import RunContext
 from reachbench.harness.manifest import base_manifest
@@ -63,7 +64,8 @@ def execute(request: RunSpec, stages: tuple[Stage, ...] = ()) -> RunContext:
     ctx = RunContext(request, staging)
     try:
         ctx.manifest.update(
-            system={"name": request.system.name, "parameters": request.system.parameters()},
+            system={"name": request.system.name, "parameters": request.system.parameters(),
+                    **spec_entry(request.system)},  # an outside system: how to re-create it
             grid=request.grid.to_dict(),
             times=request.times.tolist(),
             solvers=list(request.solvers),

@@ -12,6 +12,7 @@ from reachbench.core.systems.base import AbstractSystem, Box, ControlAffineSyste
 from reachbench.core.systems.collision6d import Collision6D
 from reachbench.core.systems.collision9d import Collision9D
 from reachbench.core.systems.cooperative import Cooperative3D
+from reachbench.core.systems import external
 from reachbench.core.systems.dubins3d import Dubins3D
 from reachbench.core.systems.multivehicle9d import MultiVehicle9D
 from reachbench.core.systems.narrow_passage import Car5D
@@ -44,17 +45,60 @@ def _convert(raw: str, default: Any, key: str, system: str) -> Any:
         ) from None
 
 
+def system_class(name: str) -> type[AbstractSystem]:
+    """The class of a built-in name, a ``FILE.py:CLASS`` / ``MODULE:CLASS`` spec or an
+    installed ``reachbench.systems`` entry point (:mod:`~reachbench.core.systems.external`).
+
+    Raises
+    ------
+    UsageError
+        For an unknown name or a spec that does not give a system class.
+    """
+    if name in SYSTEMS:
+        return SYSTEMS[name]
+    if external.is_spec(name):
+        return external.load_class(name)
+    cls = external.load_entry_point(name)
+    if cls is None:
+        known = sorted(SYSTEMS) + sorted(set(external.entry_points()) - set(SYSTEMS))
+        raise UsageError(f"unknown system {name!r}; choose from: {', '.join(known)}, "
+                         "or give your own as FILE.py:CLASS or MODULE:CLASS")
+    return cls
+
+
+def system_spec(system: AbstractSystem | type[AbstractSystem]) -> str | None:
+    """The name that :func:`make_system` re-creates ``system`` (or its class) from.
+
+    A built-in's name; the spec an outside system was loaded from (a file's path
+    absolute); ``None`` for a class that came by neither (an instance handed over in
+    Python, say).
+    """
+    cls = system if isinstance(system, type) else type(system)
+    if SYSTEMS.get(getattr(cls, "name", None)) is cls:  # type: ignore[arg-type]
+        return cls.name
+    return external.spec_of(cls)
+
+
+def spec_entry(system: AbstractSystem) -> dict[str, str | None]:
+    """``{"spec": ...}`` for a system from outside the package, ``{}`` for a built-in.
+
+    What manifests and model configs add beside the system's ``name`` so that the
+    system can be re-created (:func:`system_spec`); a built-in's records stay as they were.
+    """
+    spec = system_spec(system)
+    return {} if spec == system.name else {"spec": spec}
+
+
 def make_system(name: str, overrides: dict[str, Any] | None = None) -> AbstractSystem:
-    """Build a registered system, applying parameter overrides (strings are converted).
+    """Build a system by name or spec (:func:`system_class`), applying parameter overrides
+    (strings are converted).
 
     Raises
     ------
     UsageError
         For an unknown system or parameter, or a value out of range.
     """
-    if name not in SYSTEMS:
-        raise UsageError(f"unknown system {name!r}; choose from: {', '.join(sorted(SYSTEMS))}")
-    cls = SYSTEMS[name]
+    cls = system_class(name)
     defaults = {f.name: f.default for f in dataclasses.fields(cls)}
     kwargs = {}
     for key, value in (overrides or {}).items():
@@ -67,6 +111,11 @@ def make_system(name: str, overrides: dict[str, Any] | None = None) -> AbstractS
     try:
         system = cls(**kwargs)
         system.validate()
+    except (TypeError, AttributeError) as exc:
+        if SYSTEMS.get(name) is cls:  # a built-in's own bug: keep its traceback
+            raise
+        raise UsageError(f"system {name!r}: building it failed: {type(exc).__name__}: "
+                         f"{exc}") from None
     except ValueError as exc:
         raise UsageError(f"--set {exc} (system {name}; see `reachbench list systems`)") from None
     return system
@@ -91,5 +140,8 @@ __all__ = [
     "ReachAvoid1D",
     "make_system",
     "param",
+    "spec_entry",
+    "system_class",
+    "system_spec",
     "parameter_table",
 ]

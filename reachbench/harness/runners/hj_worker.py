@@ -159,7 +159,7 @@ def main(argv: list[str]) -> int:
     from reachbench.core.systems import make_system
     from reachbench.core.value import ValueFunction
 
-    system = make_system(request["system"], request["parameters"])
+    system = make_system(request.get("system_spec") or request["system"], request["parameters"])
     g = request["grid"]
     grid = Grid(tuple(g["lo"]), tuple(g["hi"]), tuple(g["shape"]), tuple(g["periodic"]))
     times = np.asarray(request["times"], dtype=float)
