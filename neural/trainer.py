@@ -72,6 +72,13 @@ def build_model(system, problem: str, config: TrainingConfig, seed: int,
     return model.to(device)
 
 
+def _outside(system) -> dict:
+    """``{"system_spec": ...}`` for a system from outside the package (how to re-create it)."""
+    from reachbench.core.systems import spec_entry
+
+    return {f"system_{k}": v for k, v in spec_entry(system).items()}
+
+
 def model_config(model: ValueModel, config: TrainingConfig | None = None, seed: int | None = None,
                  **extra: Any) -> dict:
     """The ``config.json`` content that rebuilds ``model`` (see :func:`neural.load_native`).
@@ -80,7 +87,8 @@ def model_config(model: ValueModel, config: TrainingConfig | None = None, seed: 
     loaded from elsewhere); ``extra`` adds entries.
     """
     system = model.system
-    return {"format": FORMAT, "system": system.name, "parameters": system.parameters(),
+    return {"format": FORMAT, "system": system.name, **_outside(system),
+            "parameters": system.parameters(),
             "problem": model.problem, "spec": model.spec.to_dict(),
             "training": None if config is None else config.to_dict(),
             "seed": None if seed is None else int(seed), **extra}
@@ -157,7 +165,8 @@ class _Run:
         self.fused = config.engine == "fused" and fused.supports(self.model)
         self.sampler = Sampler(self.model, config, system.horizon, device, torch.float32,
                                residual=self._residual)
-        self.identity = {"system": system.name, "parameters": system.parameters(),
+        self.identity = {"system": system.name, **_outside(system),
+                         "parameters": system.parameters(),
                          "problem": problem, "training": config.to_dict(), "seed": self.seed}
         self.step, self.elapsed = 0, 0.0
         self.last_good: int | None = None  # the step of the newest checkpoint written
