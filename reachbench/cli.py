@@ -40,7 +40,8 @@ def _add_run(sub) -> None:
         description="Solve SYSTEM with the chosen solvers and write a run folder: value "
                     "files, figures, metrics.csv and manifest.json.",
         epilog=EPILOG_RUN, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("system", help="system name (see `reachbench list systems`)")
+    p.add_argument("system", help="system name (see `reachbench list systems`), or your own "
+                                  "as FILE.py:CLASS or MODULE:CLASS")
     p.add_argument("--solvers", default="grid",
                    help="comma-separated solvers, e.g. grid,neural. Default: %(default)r")
     p.add_argument("--grid", default="101", metavar="N[,N...]",
@@ -200,6 +201,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_run(sub)
     _add_list(sub)
     _add_warmup(sub)
+    _add_check_system(sub)
     from reachbench import commands
     from reachbench.sweeps.command import add_parser as add_sweep
 
@@ -338,7 +340,7 @@ def cmd_sweep(args) -> int:
 
 def cmd_list(args) -> int:
     from reachbench.harness.solvers import SOLVERS
-    from reachbench.core.systems import SYSTEMS, parameter_table
+    from reachbench.core.systems import SYSTEMS
 
     if args.what == "solvers":
         for s in SOLVERS.values():
@@ -346,13 +348,59 @@ def cmd_list(args) -> int:
             print(f"{s.name:8s} {s.description}" + (f" [unavailable: {reason}]" if reason else ""))
         return 0
     for name, cls in SYSTEMS.items():
-        print(f"{name}: {cls.description}")
-        print(f"  axes: {', '.join(cls.axis_names)}"
-              + (f" (periodic: {', '.join(cls.axis_names[i] for i in cls.periodic_axes)})"
-                 if cls.periodic_axes else ""))
-        for pname, default, help_ in parameter_table(cls):
-            print(f"    {pname:10s} = {default!r:8}  {help_}")
+        print(describe_system(name, cls))
+    from reachbench.core.systems.external import entry_points
+
+    # installed packages' systems: listed from their metadata, never imported here
+    for name, ep in sorted(entry_points().items()):
+        dist = getattr(ep.dist, "name", None) or "an installed package"
+        shadow = " (shadowed by the built-in of that name)" if name in SYSTEMS else ""
+        print(f"{name}: from {dist}, entry point {ep.value}{shadow}\n"
+              f"  (its axes and parameters: reachbench check-system {name})")
     return 0
+
+
+def describe_system(name: str, cls) -> str:
+    """The ``list systems`` entry of a system class: description, axes, parameters."""
+    from reachbench.core.systems import parameter_table
+
+    lines = [f"{name}: {cls.description}",
+             f"  axes: {', '.join(cls.axis_names)}"
+             + (f" (periodic: {', '.join(cls.axis_names[i] for i in cls.periodic_axes)})"
+                if cls.periodic_axes else "")]
+    for pname, default, help_ in parameter_table(cls):
+        lines.append(f"    {pname:10s} = {default!r:8}  {help_}")
+    return "\n".join(lines)
+
+
+def _add_check_system(sub) -> None:
+    p = sub.add_parser(
+        "check-system", help="run the contract checks of every built-in system on a system",
+        description="Check a system (a built-in name, FILE.py:CLASS, MODULE:CLASS or an "
+                    "entry point) against the contract every built-in system passes: "
+                    "numpy/torch parity, the Hamiltonian against brute force over the input "
+                    "boxes, the optimal inputs, the dissipation bounds, the shapes of target "
+                    "and obstacle, the domain and periodic axes. Exit status: 0 all pass, "
+                    "1 a check failed (one line each), 2 bad input.")
+    p.add_argument("system", metavar="SPEC", help="e.g. my_system.py:MySystem")
+    p.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
+                   help="check with a parameter overridden (repeatable)")
+
+
+def cmd_check_system(args) -> int:
+    from reachbench.core.systems import make_system
+    from reachbench.core.systems.contract import CHECKS, run_checks
+
+    system = make_system(args.system, _parse_overrides(args.set, "--set"))
+    print(describe_system(args.system, type(system)))
+    failures = run_checks(system)
+    for check, line in failures:
+        print(f"FAIL {check}: {line}")
+    failed = {c for c, _ in failures}
+    print(f"{len(CHECKS) - len(failed)} of {len(CHECKS)} checks passed"
+          + (f"; failed: {', '.join(sorted(failed))} (fix the system before trusting a run "
+             "of it)" if failed else ""))
+    return 1 if failures else 0
 
 
 def cmd_warmup(args) -> int:
@@ -372,7 +420,7 @@ def main(argv: list[str] | None = None) -> int:
     from reachbench import commands
 
     handlers = {"run": cmd_run, "list": cmd_list, "warmup": cmd_warmup, "sweep": cmd_sweep,
-                **commands.HANDLERS}
+                "check-system": cmd_check_system, **commands.HANDLERS}
     try:
         return handlers[args.command](args)
     except ReachbenchError as exc:
