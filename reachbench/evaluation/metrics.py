@@ -93,7 +93,7 @@ def brt_errors(reference, approx) -> dict[str, float]:
     ref, app = _pair(reference, approx)
     keep = np.isfinite(ref) & np.isfinite(app)
     total = int(keep.sum())
-    if total == 0:
+    if total == 0:  # callers refuse such a solver first (evaluation.finite.check_finite)
         raise ValueError("no node where both value arrays are finite")
     in_ref = (ref <= 0) & keep
     in_app = (app <= 0) & keep
@@ -139,6 +139,10 @@ METRICS: Mapping[str, MetricInfo] = {
     "false_unsafe_pct": MetricInfo("%", "lower", "truly safe states marked unsafe"),
     "iou": MetricInfo("", "higher", "intersection over union of the two BRTs"),
     "brt_volume_pct": MetricInfo("%", "equal", "the solver's BRT volume"),
+    "nonfinite_values": MetricInfo("count", "lower", "NaN or infinite values on the evaluation set"),
+    "nonfinite_pct": MetricInfo("%", "lower", "share of the solver's values that are not finite"),
+    "partial_score": MetricInfo(
+        "bool", "equal", "1: scored on its finite part only (--score-finite-part)"),
     "false_safe_ucb95_pct": MetricInfo(
         "%", "lower", "two-sided 95 % Clopper-Pearson upper end of a sampled false-safe share"),
     "volume_difference_pct": MetricInfo("%", "equal", "BRT volume minus the reference's"),

@@ -5,6 +5,8 @@ its safety controller.
 :mod:`reachbench.pipeline`) and runs once every solver has filled ``ctx.values`` and
 ``ctx.models``. It adds, per solver:
 
+* the count of its non-finite values on the evaluation set, and a refusal to score it
+  if it has any (:func:`reachbench.evaluation.finite.check_finite`);
 * value errors (:func:`reachbench.evaluation.metrics.value_errors`) on the run's grid at
   the chosen times, on the whole domain and on the band ``|V_ref| <= band_width``;
 * BRT errors (:func:`reachbench.evaluation.metrics.brt_errors`) at the same times;
@@ -25,6 +27,7 @@ from typing import Any
 import numpy as np
 
 from reachbench.core.hashing import canonical_json
+from reachbench.evaluation.finite import check_finite
 from reachbench.evaluation.scoring import score_samples, score_values
 from reachbench.evaluation.sets import choose
 from reachbench.evaluation.settings import EvaluationSettings, rollouts_supported, validate_options
@@ -55,6 +58,8 @@ def evaluate_run(ctx) -> None:
     started = time.perf_counter()
     times = ctx.request.evaluation_times()
     info["times"] = list(times)
+    # before any score: a solver NaN on most states must not be scored on the rest
+    info["nonfinite"] = check_finite(ctx, evaluation_set, times, reference)
     for name, vf in ctx.values.items():
         ctx.add_metric(name, "brt_volume_pct", 100.0 * float(np.mean(vf.at(horizon) <= 0)), "%",
                        tau=horizon)

@@ -1,0 +1,124 @@
+"""A number that cannot be trusted is refused or labelled, never printed with exit 0 (issue 20).
+
+Non-finite model output and ``compare --csv``: each case ended with a wrong result and
+exit 0, or a traceback, at commit 0851ba0.
+"""
+
+import json
+
+import numpy as np
+import pandas as pd
+import pytest
+import torch
+
+from reachbench.cli import main
+from reachbench import make_system
+
+FAST = ["run", "integrator1d", "--grid", "21", "--accuracy", "low", "--times", "3",
+        "--rollout-samples", "0", "--reference-check", "off"]
+
+
+def _run(capsys, *args):
+    code = main(list(args))
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+@pytest.fixture
+def checkpoint(tmp_path):
+    """``checkpoint(nan=False)``: a native integrator1d model file (untrained; NaN weights)."""
+    from neural import resolve_profile
+    from neural.checkpoint import save_model
+    from neural.trainer import build_model, model_config
+
+    def make(nan=False):
+        system = make_system("integrator1d")
+        model = build_model(system, system.default_problem,
+                            resolve_profile("ci", {}, system="integrator1d"), seed=0)
+        if nan:
+            with torch.no_grad():
+                for p in model.parameters():
+                    p.fill_(float("nan"))
+        folder = tmp_path / ("nan-model" if nan else "model")
+        folder.mkdir()
+        save_model(folder, model, model_config(model))
+        return folder / "model.pt"
+
+    return make
+
+
+@pytest.fixture
+def mostly_nan(monkeypatch):
+    """The network's V is NaN on 96 % of the domain (x > lo + 4 % of the width)."""
+    import neural
+
+    real = neural.NeuralValue.value
+
+    def value(self, x, tau, *a, **kw):
+        v = np.array(real(self, x, tau, *a, **kw), dtype=float)
+        lo, hi = self.model.system.domain.lo[0], self.model.system.domain.hi[0]
+        v[np.asarray(x)[..., 0] > lo + 0.04 * (hi - lo)] = np.nan
+        return v
+
+    monkeypatch.setattr(neural.NeuralValue, "value", value)
+
+
+@pytest.mark.parametrize("where", [[], ["--eval-samples", "500"]], ids=["nodes", "samples"])
+def test_a_model_nan_on_most_of_the_domain_is_refused(tmp_path, capsys, checkpoint, mostly_nan,
+                                                      where):
+    model = checkpoint()
+    code, out, err = _run(capsys, *FAST, *where, "--solvers", "grid,neural", "--checkpoint", str(model),
+                          "--out", str(tmp_path / "run"), "--results", str(tmp_path / "r"))
+    assert code == 3, err
+    assert err.count("\n") == 1 and "are NaN or infinite" in err and "--score-finite-part" in err
+    assert "MSE" not in out and not (tmp_path / "run").exists()
+
+
+def test_score_finite_part_scores_and_labels_it_partial(tmp_path, capsys, checkpoint, mostly_nan):
+    model = checkpoint()
+    out_dir = tmp_path / "run"
+    code, out, err = _run(capsys, *FAST, "--solvers", "grid,neural", "--checkpoint", str(model),
+                          "--score-finite-part", "--out", str(out_dir),
+                          "--results", str(tmp_path / "r"))
+    assert code == 0, err
+    assert "PARTIAL" in out
+    frame = pd.read_csv(out_dir / "metrics.csv")
+    neural = frame[frame.solver == "neural"].set_index("metric").value
+    grid = frame[frame.solver == "grid"].set_index("metric").value
+    assert neural["partial_score"] == 1 and "partial_score" not in grid
+    assert neural["nonfinite_pct"] > 90 and grid["nonfinite_values"] == 0
+    head = (out_dir / "report.md").read_text().splitlines()[:8]
+    assert any("PARTIAL" in line and "neural" in line for line in head), head
+    manifest = json.loads((out_dir / "manifest.json").read_text())
+    assert manifest["evaluation"]["nonfinite"]["neural"]["partial"] is True
+
+
+def test_all_nan_weights_are_one_line_not_a_traceback(tmp_path, capsys, checkpoint):
+    model = checkpoint(nan=True)
+    code, _, err = _run(capsys, *FAST, "--solvers", "grid,neural", "--checkpoint", str(model),
+                        "--out", str(tmp_path / "run"), "--results", str(tmp_path / "r"))
+    assert code in (2, 3) and err.count("\n") == 1 and err.startswith("reachbench: error:"), err
+    assert not (tmp_path / "run").exists()
+
+
+def test_a_model_nan_everywhere_has_nothing_to_score(tmp_path, capsys, checkpoint, monkeypatch):
+    import neural
+
+    monkeypatch.setattr(neural.NeuralValue, "value",
+                        lambda self, x, tau, *a, **kw: np.full(np.shape(x)[:-1], np.nan))
+    model = checkpoint()
+    for extra in ([], ["--score-finite-part"]):
+        code, _, err = _run(capsys, *FAST, "--solvers", "grid,neural", "--checkpoint",
+                            str(model), *extra, "--out", str(tmp_path / "run"),
+                            "--results", str(tmp_path / "r"))
+        assert code == 3 and err.count("\n") == 1, err
+        assert "nothing finite to score" in err
+
+
+def test_finite_solvers_report_zero_nonfinite_values(tmp_path, capsys):
+    out_dir = tmp_path / "run"
+    assert _run(capsys, *FAST, "--out", str(out_dir), "--results", str(tmp_path / "r"))[0] == 0
+    frame = pd.read_csv(out_dir / "metrics.csv")
+    rows = frame[frame.metric == "nonfinite_values"]
+    assert list(rows.solver) == ["grid"] and rows.value.iloc[0] == 0
+    assert "Non-finite" not in (out_dir / "report.md").read_text()
