@@ -91,6 +91,8 @@ def build_report(frame, manifest: Mapping[str, Any], folder: Path) -> Report:
         f" on {machine.get('processor', '?')}, {machine.get('cpu_count', '?')} CPUs."))
     if manifest.get("command"):
         rep.blocks.append(Paragraph(f"Command: `{manifest['command']}`"))
+    if _nonfinite(ev):  # first: every number below depends on it
+        rep.blocks.append(Paragraph(_nonfinite(ev)))
     lookup = _lookup(frame)
     solvers = _solvers(frame)
     ref = ev.get("reference")
@@ -143,6 +145,18 @@ def build_report(frame, manifest: Mapping[str, Any], folder: Path) -> Report:
                              for ln in lines]))
     rep.blocks += [Heading("Definitions"), Bullets(DEFINITIONS)]
     return rep
+
+
+def _nonfinite(ev) -> str:
+    """The line on non-finite values (``evaluation.finite``); empty when every value is finite."""
+    counts = ev.get("nonfinite") or {}
+    bad = {n: c for n, c in counts.items() if c.get("nonfinite")}
+    if not bad:
+        return ""
+    parts = [f"{n}: {c['nonfinite']:,} of {c['values']:,}"
+             + (" -- PARTIAL, scored on its finite part only" if c.get("partial") else "")
+             for n, c in bad.items()]
+    return "Non-finite values (NaN or inf) on the evaluation set: " + "; ".join(parts) + "."
 
 
 def _headline(lookup, solvers, ref, taus) -> list[Any]:
