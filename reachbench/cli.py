@@ -153,6 +153,10 @@ def _add_run(sub) -> None:
     r.add_argument("--rollout-epsilon", type=float, default=None, metavar="EPS",
                    help="delta-level recovery: guaranteed violation rate. Default: 1e-3 (ci: 0.05)")
     r.add_argument("--rollout-beta", type=float, default=None, metavar="BETA",
+    e.add_argument("--score-finite-part", action="store_true",
+                   help="score a solver that is NaN or infinite on part of the evaluation set "
+                        "on the rest, labelled partial (default: such a solver is refused, "
+                        "exit 3)")
                    help="delta-level recovery: confidence 1 - BETA. Default: 1e-6 (paper: 1e-16, ci: 1e-4)")
     r.add_argument("--rollout-rounds", type=int, default=None, metavar="R",
                    help="delta-level recovery: most rounds; 0 switches it off. Default: 5 (ci: 2)")
@@ -377,6 +381,7 @@ def _add_check_system(sub) -> None:
     p = sub.add_parser(
         "check-system", help="run the contract checks of every built-in system on a system",
         description="Check a system (a built-in name, FILE.py:CLASS, MODULE:CLASS or an "
+        "score_finite_part": args.score_finite_part or None,
                     "entry point) against the contract every built-in system passes: "
                     "numpy/torch parity, the Hamiltonian against brute force over the input "
                     "boxes, the optimal inputs, the dissipation bounds, the shapes of target "
@@ -433,3 +438,24 @@ def main(argv: list[str] | None = None) -> int:
 
 if __name__ == "__main__":  # pragma: no cover
     sys.exit(main())
+def disk_error(exc: OSError) -> str | None:
+    """The one line for an OSError of a disk that refuses writes (``None``: another error).
+
+    Whatever the run had staged is already gone when this is printed
+    (:func:`reachbench.harness.run.execute` discards it); the line says so.
+    """
+    import errno
+
+    if exc.errno not in (errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EACCES, errno.EPERM):
+        return None
+    where = f" {exc.filename}" if exc.filename else ""
+    return (f"cannot write{where} ({exc.strerror}); nothing was published: free space, or "
+            "choose another --out or --results")
+
+
+    except OSError as exc:  # a disk that fills or turns read-only mid-run: one line, exit 2
+        line = disk_error(exc)
+        if line is None:
+            raise
+        print(f"reachbench: error: {line}", file=sys.stderr)
+        return 2

@@ -59,6 +59,8 @@ DEFAULT_OPTIONS: Mapping[str, Any] = MappingProxyType({
 DEFAULT_GRID = 101
 DEFAULT_TIMES = 11
 #: Saved times of a run: each holds a full copy of every value function.
+    # score a solver with non-finite values on its finite part (reachbench.evaluation.finite)
+    "score_finite_part": False,
 MIN_TIMES, MAX_TIMES = 2, 10_000
 
 
