@@ -150,6 +150,11 @@ def load_deepreach(path: str | os.PathLike, system, problem: str | None = None,
                      value_scale=norm.value_scale, value_offset=norm.value_offset,
                      periodic_encoding="scale", angle_alpha=norm.angle_alpha, time_scale=1.0)
     model = ValueModel(system, problem or system.default_problem, spec)
+    return load_layers(model, layers)
+
+
+def load_layers(model: ValueModel, layers) -> ValueModel:
+    """Copy DeepReach's ``(weight, bias)`` pairs into ``model`` (float32, eval mode)."""
     native = {}
     for i, (w, b) in enumerate(layers):
         native[f"net.linears.{i}.weight"] = w.to(torch.float32)

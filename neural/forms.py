@@ -5,6 +5,8 @@
   loss only (Singh, Feng & Bansal 2024).
 * ``vanilla`` (the DeepReach paper): ``V = scale * NN(x, tau) + offset``; the
   boundary condition is learned through a loss at ``tau = 0``.
+* ``diff`` (DeepReach's ``diff_model``): ``V = b(x) + scale * NN(x, tau)``; loaded
+  models only (the network learns the difference to ``b``, without the factor ``tau``).
 
 ``b`` is the boundary function of the problem: ``l`` for BRT and BRS, ``max(l, g)``
 for the reach-avoid tube. ``tau`` is in the system's time unit (seconds), as in
@@ -19,19 +21,28 @@ from typing import Any
 import torch
 from torch import nn
 
-from .model import MLP
+from .model import MLP, layer_activations
 from .scaling import InputEncoding
 
 PROBLEMS = ("brt", "brs", "brat")
+FORMS = ("exact", "vanilla", "diff")
 
 
 @dataclass(frozen=True)
 class ModelSpec:
-    """Everything that determines the function a set of weights computes."""
+    """Everything that determines the function a set of weights computes.
+
+    ``activation`` is one name for every hidden layer or one per hidden layer (a list
+    of one repeated name is stored as that name). ``input_mean`` and ``input_scale``,
+    when given, replace the domain-derived input encoding by DeepReach's own: every
+    axis enters as ``(x - mean) / scale`` (periodic axes wrapped first), time as
+    ``tau / time_scale`` -- the normalisation of a DeepReach dynamics class, which
+    does not follow the domain.
+    """
 
     width: int
     depth: int
-    activation: str = "sine"
+    activation: Any = "sine"
     omega0: float = 30.0
     form: str = "exact"
     value_scale: float = 25.0
@@ -39,6 +50,20 @@ class ModelSpec:
     periodic_encoding: str = "sincos"
     angle_alpha: float = 1.2
     time_scale: float = 1.0
+    input_mean: Any = None
+    input_scale: Any = None
+
+    def __post_init__(self) -> None:
+        names = layer_activations(self.activation, self.depth)
+        object.__setattr__(self, "activation", names[0] if len(set(names)) == 1 else names)
+        if self.form not in FORMS:
+            raise ValueError(f"form={self.form!r}; choose from {FORMS}")
+        if (self.input_mean is None) != (self.input_scale is None):
+            raise ValueError("input_mean and input_scale come together")
+        for name in ("input_mean", "input_scale"):
+            value = getattr(self, name)
+            if value is not None:
+                object.__setattr__(self, name, tuple(float(v) for v in value))
 
     @classmethod
     def from_config(cls, config, time_scale: float) -> "ModelSpec":
@@ -48,6 +73,47 @@ class ModelSpec:
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
+
+
+class FixedEncoding(nn.Module):
+    """``(tau / time_scale, (wrap(x) - mean) / scale)``: a DeepReach class's normalisation.
+
+    Parameter-free (the constants are buffers that are not saved): the state dict of a
+    model holds its network's weights only.
+    """
+
+    def __init__(self, periodic, lo, hi, mean, scale, time_scale: float) -> None:
+        super().__init__()
+        if not (len(mean) == len(scale) == len(periodic)):
+            raise ValueError(f"input_mean/input_scale have {len(mean)}/{len(scale)} entries, "
+                             f"the state {len(periodic)}")
+        if any(not v > 0 for v in scale):
+            raise ValueError(f"input_scale {tuple(scale)} must be positive")
+        self.periodic, self.lo, self.hi = tuple(periodic), tuple(lo), tuple(hi)
+        self.time_scale = float(time_scale)
+        self.register_buffer("mean", torch.tensor(mean, dtype=torch.float32), persistent=False)
+        self.register_buffer("scale", torch.tensor(scale, dtype=torch.float32),
+                             persistent=False)
+
+    @classmethod
+    def for_system(cls, system, spec: ModelSpec) -> "FixedEncoding":
+        dom = system.domain
+        periodic = tuple(i in system.periodic_axes for i in range(system.state_dim))
+        return cls(periodic, dom.lo, dom.hi, spec.input_mean, spec.input_scale, spec.time_scale)
+
+    @property
+    def n_features(self) -> int:
+        return 1 + len(self.periodic)
+
+    def forward(self, x: torch.Tensor, tau: torch.Tensor) -> torch.Tensor:
+        cols = []
+        for i, per in enumerate(self.periodic):
+            c = x[..., i]
+            if per:  # DeepReach wraps headings before the model sees them
+                c = self.lo[i] + torch.remainder(c - self.lo[i], self.hi[i] - self.lo[i])
+            cols.append(c)
+        z = (torch.stack(cols, dim=-1) - self.mean.to(x.dtype)) / self.scale.to(x.dtype)
+        return torch.cat([(tau / self.time_scale).unsqueeze(-1), z], dim=-1)
 
 
 def boundary_function(system, problem: str, x: tuple, xp: Any) -> Any:
@@ -83,8 +149,11 @@ class ValueModel(nn.Module):
         self.system = system
         self.problem = problem
         self.spec = spec
-        self.encoding = InputEncoding.for_system(system, spec.time_scale, spec.periodic_encoding,
-                                                 spec.angle_alpha)
+        if spec.input_mean is not None:
+            self.encoding = FixedEncoding.for_system(system, spec)
+        else:
+            self.encoding = InputEncoding.for_system(system, spec.time_scale,
+                                                     spec.periodic_encoding, spec.angle_alpha)
         self.net = MLP(self.encoding.n_features, spec.width, spec.depth, spec.activation,
                        spec.omega0)
 
@@ -102,6 +171,8 @@ class ValueModel(nn.Module):
         spec = self.spec
         if spec.form == "exact":
             return self.boundary(x) + tau * spec.value_scale * out
+        if spec.form == "diff":
+            return self.boundary(x) + spec.value_scale * out
         return spec.value_scale * out + spec.value_offset
 
     def forward(self, x: torch.Tensor, tau: torch.Tensor) -> torch.Tensor:

@@ -20,6 +20,11 @@ ACCURACIES = ("low", "medium", "high", "very_high")
 MAX_THREADS = 4096
 PROFILES = ("quick", "paper", "ci", "sweep")
 
+EPILOG_VERIFY = """examples:
+  reachbench verify ../shared/models/deepreach-verification/dubins3dexpertavoidtube
+  reachbench verify RUN_DIR --checkpoint-epoch 4000 --grid 51
+"""
+
 EPILOG_RUN = """examples:
   reachbench run air3d --solvers grid,neural
   reachbench run air3d --solvers grid --grid 101 --accuracy very_high --horizon 1.0 --out runs/air3d
@@ -34,16 +39,31 @@ class _Parser(argparse.ArgumentParser):
         self.exit(2, f"{self.prog}: error: {message} (see --help)\n")
 
 
-def _add_run(sub) -> None:
-    p = sub.add_parser(
-        "run", help="solve a system with one or more solvers and write a run folder",
-        description="Solve SYSTEM with the chosen solvers and write a run folder: value "
-                    "files, figures, metrics.csv and manifest.json.",
-        epilog=EPILOG_RUN, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("system", help="system name (see `reachbench list systems`), or your own "
-                                  "as FILE.py:CLASS or MODULE:CLASS")
-    p.add_argument("--solvers", default="grid",
-                   help="comma-separated solvers, e.g. grid,neural. Default: %(default)r")
+def _add_run(sub, verify: bool = False) -> None:
+    """``run``'s parser; ``verify=True``: ``verify RUN_DIR``'s, with the same options."""
+    if verify:
+        p = sub.add_parser(
+            "verify", help="verify a DeepReach run folder (the system is read from it)",
+            description="Verify the model of a DeepReach run folder: the same run as "
+                        "`reachbench run SYSTEM --solvers grid,neural --checkpoint RUN_DIR`, "
+                        "with SYSTEM and its parameters read from RUN_DIR/orig_opt.pickle "
+                        "(--solvers neural with the system's bound or projection where no "
+                        "grid fits). Takes every option of `run`.",
+            epilog=EPILOG_VERIFY, formatter_class=argparse.RawDescriptionHelpFormatter)
+        p.add_argument("run_dir", type=Path, metavar="RUN_DIR",
+                       help="a DeepReach run folder (orig_opt.pickle, training/checkpoints/), "
+                            "or a .pth file in its training/checkpoints")
+    else:
+        p = sub.add_parser(
+            "run", help="solve a system with one or more solvers and write a run folder",
+            description="Solve SYSTEM with the chosen solvers and write a run folder: value "
+                        "files, figures, metrics.csv and manifest.json.",
+            epilog=EPILOG_RUN, formatter_class=argparse.RawDescriptionHelpFormatter)
+        p.add_argument("system", help="system name (see `reachbench list systems`), or your "
+                                      "own as FILE.py:CLASS or MODULE:CLASS")
+    p.add_argument("--solvers", default=None if verify else "grid",
+                   help="comma-separated solvers, e.g. grid,neural. Default: "
+                        + ("grid,neural up to 3-D, else neural" if verify else "%(default)r"))
     p.add_argument("--grid", default="101", metavar="N[,N...]",
                    help="nodes per axis: one number for every axis or one per axis. Default: %(default)r")
     p.add_argument("--accuracy", choices=ACCURACIES, default="very_high",
@@ -89,10 +109,17 @@ def _add_run(sub) -> None:
     n.add_argument("--seed", type=_seed, default=0,
                    help="seed of the training (0 <= SEED < 2**63). Default: %(default)r")
     n.add_argument("--resume", action="store_true", help="continue an interrupted training run")
-    n.add_argument("--checkpoint", type=Path, default=None,
-                   help="evaluate this trained model instead of training one")
-    n.add_argument("--checkpoint-format", choices=("native", "deepreach"), default="native",
-                   help="layout of --checkpoint. Default: %(default)r")
+    if not verify:
+        n.add_argument("--checkpoint", type=Path, default=None,
+                       help="evaluate this trained model instead of training one: a model.pt, "
+                            "a DeepReach .pth, or a DeepReach run folder (system parameters, "
+                            "network and normalisation read from its orig_opt.pickle)")
+    n.add_argument("--checkpoint-format", choices=("native", "deepreach"), default=None,
+                   help="layout of --checkpoint. Default: deepreach for a DeepReach run folder "
+                        "(or a .pth in one), else native")
+    n.add_argument("--checkpoint-epoch", type=int, default=None, metavar="N",
+                   help="a DeepReach run folder's training/checkpoints/model_epoch_NNNN.pth "
+                        "instead of model_final.pth")
     n.add_argument("--projection", choices=("auto", "on", "off"), default="auto",
                    help="clamp the network's V like the grid's solution, min(V, l) for a BRT "
                         "(max(min(V, l), g) for a BRAT), a bound the exact value obeys; auto: "
@@ -203,6 +230,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("-q", "--quiet", action="store_true", help="only errors")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
     _add_run(sub)
+    _add_run(sub, verify=True)
     _add_list(sub)
     _add_warmup(sub)
     _add_check_system(sub)
@@ -251,6 +279,35 @@ def _parse_grid(text: str) -> tuple[int, ...] | int:
     return sizes[0] if len(sizes) == 1 else sizes
 
 
+#: ``reachbench verify`` scores against a grid up to this dimension (101 nodes per axis
+#: fit in memory); beyond it the system's projection or bound is the reference.
+VERIFY_GRID_DIM = 3
+
+
+def _run_folder_system(args, overrides: dict) -> tuple[str, dict]:
+    """The system to build: ``verify`` reads it from the run folder; ``run SYSTEM
+    --checkpoint RUN_DIR`` takes the folder's parameters under the user's ``--set``
+    values (the loader refuses any that contradict the folder, naming both)."""
+    from reachbench.harness.runners.neural import run_folder_system
+
+    checkpoint = getattr(args, "run_dir", None) or args.checkpoint
+    if checkpoint is None:
+        return args.system, overrides
+    found = run_folder_system(checkpoint, args.checkpoint_epoch)
+    if found is None:
+        if getattr(args, "run_dir", None) is not None:
+            raise UsageError(f"reachbench verify {checkpoint}: not a DeepReach run folder (no "
+                             "orig_opt.pickle); for another model use `reachbench run SYSTEM "
+                             "--checkpoint FILE`")
+        return args.system, overrides
+    name, folder = found
+    if getattr(args, "run_dir", None) is not None:
+        args.system, args.checkpoint = name, checkpoint
+    if args.system != name:
+        return args.system, overrides  # the loader names the folder's system in its refusal
+    return name, {**folder, **overrides}
+
+
 def cmd_run(args) -> int:
     from reachbench import pipeline
     from reachbench.reporting.tables import summary
@@ -279,8 +336,10 @@ def request_from_args(args):
         if not (math.isfinite(args.horizon) and args.horizon > 0):
             raise UsageError(f"--horizon {args.horizon}: must be a positive number of seconds")
         overrides["horizon"] = args.horizon
-    system = make_system(args.system, overrides)
-    solvers = parse_solvers(args.solvers)
+    name, overrides = _run_folder_system(args, overrides)
+    system = make_system(name, overrides)
+    solvers = parse_solvers(args.solvers or ("grid,neural" if system.state_dim <= VERIFY_GRID_DIM
+                                             else "neural"))
     if args.threads is not None and not 1 <= args.threads <= MAX_THREADS:
         raise UsageError(f"--threads {args.threads}: use 1 to {MAX_THREADS}")
     if args.max_steps is not None and args.max_steps < 1:
@@ -294,6 +353,7 @@ def request_from_args(args):
         "profile": args.profile, "device": args.device, "seed": args.seed, "resume": args.resume,
         "checkpoint": str(args.checkpoint) if args.checkpoint else None,
         "checkpoint_format": args.checkpoint_format, "projection": args.projection,
+        "checkpoint_epoch": args.checkpoint_epoch,
         "neural_overrides": _parse_overrides(args.neural_set, "--neural-set"),
         **{f"deepreach_{k}": getattr(args, f"deepreach_{k}")
            for k in ("angle_alpha", "value_scale", "value_offset", "tmin", "tmax", "form")},
@@ -424,7 +484,7 @@ def main(argv: list[str] | None = None) -> int:
     _configure_logging(args.verbose, args.quiet)
     from reachbench import commands
 
-    handlers = {"run": cmd_run, "list": cmd_list, "warmup": cmd_warmup, "sweep": cmd_sweep,
+    handlers = {"run": cmd_run, "verify": cmd_run, "list": cmd_list, "warmup": cmd_warmup, "sweep": cmd_sweep,
                 "check-system": cmd_check_system, **commands.HANDLERS}
     try:
         return handlers[args.command](args)

@@ -38,7 +38,9 @@ DEFAULT_OPTIONS: Mapping[str, Any] = MappingProxyType({
     "threads": None, "problem": None, "save": "all", "max_steps": None,
     # neural solver
     "profile": "quick", "device": "cpu", "seed": 0, "resume": False, "checkpoint": None,
-    "checkpoint_format": "native", "projection": "auto", "neural_overrides": {},
+    # checkpoint_format None: told from the file (a DeepReach run folder is deepreach)
+    "checkpoint_format": None, "checkpoint_epoch": None, "projection": "auto",
+    "neural_overrides": {},
     "deepreach_angle_alpha": None, "deepreach_value_scale": None,
     "deepreach_value_offset": None, "deepreach_tmin": None, "deepreach_tmax": None,
     "deepreach_form": None,

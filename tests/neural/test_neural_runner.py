@@ -94,12 +94,15 @@ def test_a_deepreach_checkpoint_runs_through_the_same_evaluation(tmp_path):
     model = neural.build_model(system, "brt", neural.TrainingConfig(width=16, depth=4,
                                                                    periodic_encoding="scale"), 0)
     torch.save(neural.to_deepreach_state_dict(model), tmp_path / "air3d_ckpt.pth")
+    # untrained weights: the exact form meets the boundary condition that a loaded model is
+    # checked against before the run (a vanilla one would be refused as grossly off)
     ctx = _context(tmp_path, system="air3d", grid=9, checkpoint=str(tmp_path / "air3d_ckpt.pth"),
-                   checkpoint_format="deepreach", neural_overrides={})
+                   checkpoint_format="deepreach", neural_overrides={}, deepreach_form="exact")
     runner.run(ctx)
     vf = ValueFunction.load(ctx.staging / "neural" / "value.npz")
     assert vf.values.shape == (2, 9, 9, 9) and np.isfinite(vf.values).all()  # T/2 and T
     assert "training_time" not in _metrics(ctx)
+    assert _metrics(ctx)["boundary_error_max"] < 1e-5
     reloaded = neural.load_native(ctx.staging / "neural" / "model.pt", system)
     assert reloaded.spec.periodic_encoding == "scale" and reloaded.spec.time_scale == 1.0
     assert ctx.manifest["neural_solver"]["projection"] is False  # judged as DeepReach uses it
@@ -159,5 +162,7 @@ def test_cache_key_covers_exactly_the_training_modules():
     package = Path(neural.__file__).parent
     modules = {p.stem for p in package.glob("*.py")} - {"__init__"}
     assert set(TRAINING_MODULES) <= modules
-    weights_free = {"inference", "loading", "checkpoint", "deepreach_checkpoint", "device"}
+    weights_free = {"inference", "loading", "checkpoint", "deepreach_checkpoint", "device",
+                    "deepreach_run", "deepreach_dynamics", "deepreach_load", "safe_pickle",
+                    "boundary_check"}
     assert modules - set(TRAINING_MODULES) == weights_free

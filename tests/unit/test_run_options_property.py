@@ -63,6 +63,7 @@ OPTIONS = {
     "--seed": _small("0", "7"),
     "--checkpoint": st.sampled_from(["missing.pt", "garbage.pt", "", "mine"]),
     "--checkpoint-format": st.sampled_from(["native", "deepreach", "onnx"]),
+    "--checkpoint-epoch": _small("0", "4000") | st.just("-1"),
     "--projection": st.sampled_from(["auto", "on", "off", "maybe"]),
     "--neural-set": st.sampled_from(["steps=3", "width=8", "steps=inf", "width=0", "lr=nan",
                                      "bogus=1", "activation=é", "steps=-1", "points=1e30"]),

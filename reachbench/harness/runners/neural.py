@@ -47,6 +47,29 @@ def training_config(options, system=None):
                            system=getattr(system, "name", None))
 
 
+def checkpoint_format(options) -> str:
+    """``--checkpoint-format``, or the format of ``--checkpoint`` when it is not given:
+    a DeepReach run folder (or a ``.pth`` inside one) is ``deepreach``, else ``native``."""
+    fmt = options.get("checkpoint_format")
+    if fmt:
+        return fmt
+    checkpoint = options.get("checkpoint")
+    if checkpoint:
+        from neural.deepreach_run import find_run_folder
+
+        if find_run_folder(checkpoint) is not None:
+            return "deepreach"
+    return "native"
+
+
+def _run_folder(options):
+    """The DeepReach run folder of ``--checkpoint``, or ``None`` (a single file)."""
+    from neural.deepreach_run import find_run_folder
+
+    checkpoint = options.get("checkpoint")
+    return find_run_folder(checkpoint) if checkpoint else None
+
+
 def deepreach_normalisation(options):
     """DeepReach's constants from ``options`` (``deepreach_*``), defaulting to its Air3D."""
     from neural import DeepReachNormalisation
@@ -76,7 +99,7 @@ def validate_options(request) -> None:
     if threads is not None and int(threads) < 1:
         raise UsageError(f"--threads {threads}: must be a positive integer")
     check_seed(opts.get("seed"))
-    fmt = opts.get("checkpoint_format") or "native"
+    fmt = checkpoint_format(opts)
     if fmt not in ("native", "deepreach"):
         raise UsageError(f"--checkpoint-format {fmt!r}: choose native or deepreach")
     checkpoint = opts.get("checkpoint")
@@ -84,6 +107,7 @@ def validate_options(request) -> None:
     if given and (checkpoint is None or fmt != "deepreach"):
         raise UsageError(f"--deepreach-{given[0].replace('_', '-')} applies only to "
                          "--checkpoint FILE --checkpoint-format deepreach; drop it")
+    _check_run_folder_options(opts, fmt)
     if opts.get("resume") and not request.use_cache:
         raise UsageError("--resume continues a cached training run; it cannot be combined "
                          "with --no-cache (drop one of them)")
@@ -100,6 +124,7 @@ def validate_options(request) -> None:
         raise UsageError("--neural-set changes training settings; it has no effect with "
                          "--checkpoint (drop one of them)")
     model = _load_checkpoint(request)  # small files: a full load is the honest check
+    _boundary(model, opts)  # a gross boundary error stops the run here, before any solve
     if _on_grid(request):
         check_grid_memory(request.grid, len(request.evaluation_times()), model.spec.width)
 
@@ -130,14 +155,69 @@ def warm_start_prior(ctx):
     return timed(ref, times), identity
 
 
+def _check_run_folder_options(opts, fmt: str) -> None:
+    """``--checkpoint-epoch`` needs a run folder; a run folder is read as ``deepreach``."""
+    epoch = opts.get("checkpoint_epoch")
+    folder = _run_folder(opts)
+    if epoch is not None and folder is None:
+        raise UsageError(f"--checkpoint-epoch {epoch} picks a checkpoint of a DeepReach run "
+                         "folder; pass --checkpoint RUN_DIR (with orig_opt.pickle)")
+    if folder is not None and fmt != "deepreach":
+        raise UsageError(f"--checkpoint-format {fmt}: {opts['checkpoint']} is a DeepReach run "
+                         "folder; drop --checkpoint-format (or pass deepreach)")
+
+
 def _load_checkpoint(request):
     from neural import load_deepreach, load_native
 
     opts = request.options
     path = Path(opts["checkpoint"])
-    if opts.get("checkpoint_format") == "deepreach":
+    if _run_folder(opts) is not None:
+        return _load_run_folder(request).model
+    if checkpoint_format(opts) == "deepreach":
         return load_deepreach(path, request.system, _problem(request), deepreach_normalisation(opts))
     return load_native(path, request.system, opts.get("problem"))
+
+
+def _load_run_folder(request):
+    """The run folder's model; a ``--deepreach-*`` flag that contradicts it is refused."""
+    from neural.deepreach_run import load_run_folder
+
+    opts = request.options
+    flags = {k: opts.get(f"deepreach_{k}") for k in DEEPREACH_OPTIONS}
+    return load_run_folder(opts["checkpoint"], opts.get("checkpoint_epoch"),
+                           system=request.system, problem=opts.get("problem"), flags=flags)
+
+
+def _boundary(model, opts):
+    """The loaded model against its boundary condition (refused when gross)."""
+    from neural.boundary_check import check_boundary
+
+    return check_boundary(model, f"--checkpoint {opts['checkpoint']}")
+
+
+def run_folder_options(request) -> dict[str, Any] | None:
+    """The training options of a ``--checkpoint`` run folder (for the report), else ``None``."""
+    from neural.deepreach_run import read_run_folder
+
+    opts = request.options
+    if _run_folder(opts) is None:
+        return None
+    return read_run_folder(opts["checkpoint"], opts.get("checkpoint_epoch")).summary()
+
+
+def run_folder_system(checkpoint, epoch=None) -> tuple[str, dict[str, Any]] | None:
+    """``(system name, parameters)`` a DeepReach run folder ``checkpoint`` sets, else ``None``.
+
+    What the command line builds the system from (``reachbench verify RUN_DIR``, and
+    ``reachbench run SYSTEM --checkpoint RUN_DIR`` with the folder's ``--set`` values).
+    """
+    from neural.deepreach_run import find_run_folder, read_run_folder
+
+    if find_run_folder(checkpoint) is None:
+        return None
+    run = read_run_folder(checkpoint, epoch)
+    return run.system_name, dict(run.overrides)
 
 
 #: The modules of ``neural/`` whose code decides the trained weights. Inference, loading
@@ -288,11 +368,24 @@ def run(ctx) -> None:
     folder = ctx.solver_dir("neural")
     if opts.get("checkpoint"):
         model = _load_checkpoint(req)
-        fmt = opts.get("checkpoint_format") or "native"
+        fmt = checkpoint_format(opts)
         info: dict[str, Any] = {"checkpoint": opts["checkpoint"], "checkpoint_format": fmt}
+        if opts.get("checkpoint_epoch") is not None:
+            info["checkpoint_epoch"] = int(opts["checkpoint_epoch"])
         save_model(folder, model, model_config(model, **info))
         ctx.note(f"neural: evaluating {fmt} checkpoint {opts['checkpoint']} "
                  f"({model.spec.depth}x{model.spec.width} {model.spec.form})")
+        from neural.boundary_check import GROSS, boundary_check
+
+        check = boundary_check(model)  # validate_options refused a gross error already
+        ctx.add_metric("neural", "boundary_error_max", check.max, "")
+        ctx.add_metric("neural", "boundary_error_rms", check.rms, "")
+        ctx.note(f"neural: boundary condition V(x, 0) = l(x) on {check.samples} states: max "
+                 f"error {check.max:.3g}, rms {check.rms:.3g} ({check.relative:.1%} of the range "
+                 f"of l; a run stops above {GROSS:.0%})")
+        training = run_folder_options(req)
+        if training is not None:
+            ctx.manifest["deepreach_run"] = training
         hit = None
     else:
         config = training_config(opts, req.system)
@@ -346,7 +439,7 @@ def _projection(opts) -> bool:
     """
     choice = opts.get("projection") or "auto"
     if choice == "auto":
-        return opts.get("checkpoint_format") != "deepreach" or not opts.get("checkpoint")
+        return checkpoint_format(opts) != "deepreach" or not opts.get("checkpoint")
     return choice == "on"
 
 
