@@ -191,6 +191,21 @@ def _add_run(sub, verify: bool = False) -> None:
                    help="delta-level recovery: rounds of samples from the recovered set (a rate "
                         "within it) or one uniform pass (a share of the domain; avoid problems). "
                         "Default: 'rounds'")
+    r.add_argument("--verification", choices=("icra2023", "l4dc2024"), default=None,
+                   help="a paper's protocol as one bundle (explicit options that contradict it "
+                        "are refused): icra2023, rounds at eps 1e-3, beta 1e-16 (N = 75,683), "
+                        "then volumes on 1e6 uniform states and a mass-sampled violation rate; "
+                        "l4dc2024, one uniform pass of N = 116,485 (--rollout-samples), beta "
+                        "1e-16, k outliers (--outliers) -> certified eps, assured volume, the "
+                        "eps-against-volume curve")
+    r.add_argument("--outliers", type=int, default=None, metavar="K",
+                   help="one pass: outliers allowed, fixed beforehand; eps is then certified "
+                        "from the samples, beta and K. Default: 0 under l4dc2024")
+    r.add_argument("--volume-samples", type=int, default=None, metavar="S",
+                   help="--verification: uniform states of the volume estimates. Default: 1e6")
+    r.add_argument("--mass-samples", type=int, default=None, metavar="M",
+                   help="--verification icra2023: recovered states rolled out for the "
+                        "mass-sampled violation rate. Default: 100,000")
     r.add_argument("--rollout-seed", type=_seed, default=None,
                    help="seed of the rollout sampling (0 <= SEED < 2**63), independent of "
                         "--seed. Default: 0")
@@ -342,6 +357,9 @@ def request_from_args(args):
                                              else "neural"))
     if args.threads is not None and not 1 <= args.threads <= MAX_THREADS:
         raise UsageError(f"--threads {args.threads}: use 1 to {MAX_THREADS}")
+    if args.filter_margin is not None and not hasattr(system, "nominal_control"):
+        raise UsageError(f"--filter-margin {args.filter_margin:g}: {system.name} has no nominal "
+                         "controller, so there is no safety filter to tune; drop the flag")
     if args.max_steps is not None and args.max_steps < 1:
         raise UsageError(f"--max-steps {args.max_steps}: must be a positive integer")
     results = check_results(default_results_dir() if args.results is None else args.results)
@@ -364,7 +382,9 @@ def request_from_args(args):
         "reference": args.reference, "reference_grid": args.reference_grid,
         "eval_samples": args.eval_samples, "reference_check": args.reference_check,
         "delta_method": args.delta_method, "rollout_box": args.rollout_box,
-        "filter_margin": args.filter_margin,
+        "filter_margin": args.filter_margin, "verification": args.verification,
+        "outliers": args.outliers, "volume_samples": args.volume_samples,
+        "mass_samples": args.mass_samples,
     }
     # a flag left out takes RunSpec's default (DEFAULT_OPTIONS, the one place they live)
     options = {k: v for k, v in options.items() if v is not None}

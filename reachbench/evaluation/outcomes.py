@@ -36,6 +36,20 @@ from typing import Any
 
 import numpy as np
 
+#: Metric names and wording per sense ("avoid" / "reach").
+TERMS = {
+    "avoid": {"marked": "rollout_marked_safe", "failures": "rollout_violations",
+              "rate": "rollout_violation_rate_pct", "ucb": "rollout_violation_ucb_pct",
+              "volume": "recovered_safe_volume_pct", "false": "recovered_false_safe_pct",
+              "claim": "marked safe", "fail": "violate", "set": "V > {:.4g}",
+              "bad": "unsafe"},
+    "reach": {"marked": "rollout_marked_reach", "failures": "rollout_failures",
+              "rate": "rollout_failure_rate_pct", "ucb": "rollout_failure_ucb_pct",
+              "volume": "recovered_reach_volume_pct", "false": "recovered_false_reach_pct",
+              "claim": "marked able to reach the target", "fail": "fail to reach it",
+              "set": "V <= {:.4g}", "bad": "unable to reach the target"},
+}
+
 #: Problems with a rollout criterion, per ``mode``.
 PROBLEMS = {"avoid": ("brt",), "reach": ("brt", "brs", "brat")}
 

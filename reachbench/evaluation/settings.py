@@ -16,12 +16,40 @@ SAMPLINGS = ("safe", "uniform")
 DISTURBANCES = ("reference", "own", "both")
 #: rounds: Lin & Bansal 2023 (the default: a rate within the recovered set, as the
 #: violation metrics are); one-pass: Lin & Bansal 2024 (a share of the whole domain,
-#: one uniform sample; avoid problems only). See reachbench.evaluation.statistics.
+#: one uniform sample; every problem). See reachbench.evaluation.statistics.
 DELTA_METHODS = ("rounds", "one-pass")
 #: Rollouts per solver and round: 10 M Air3D rollouts hold ~2 GB and take hours on a CPU.
 MAX_SAMPLES = 10_000_000
 #: The delta-level recovery converges in a few rounds; more is a typo.
 MAX_ROUNDS = 100
+#: Uniform states of the presets' volume estimates (ICRA 2023: S = 1,000,000); V only.
+MAX_VOLUME_SAMPLES = 100_000_000
+
+#: ``--verification``: the papers' protocols as bundles of settings (the run options they
+#: fix, by option name). An explicit option that contradicts one is refused; the ones
+#: left out (``--rollout-samples`` for L4DC, ``--outliers``, the volume and mass sizes) are
+#: the protocol's own inputs and may be set.
+PRESETS = {
+    # Lin & Bansal ICRA 2023: rounds of N(1e-3, 1e-16) = 75,683 states drawn beyond the
+    # current level, at most 5; volumes on 1e6 uniform states, mass-sampled violation rate
+    "icra2023": {"rollout_epsilon": 1e-3, "rollout_beta": 1e-16, "rollout_rounds": 5,
+                 "rollout_dt": 0.0025, "rollout_sampling": "safe", "delta_method": "rounds",
+                 "rollout_samples": None, "outliers": 0},
+    # Lin & Bansal L4DC 2024: one uniform sample of N, k outliers, eps certified
+    "l4dc2024": {"rollout_beta": 1e-16, "rollout_dt": 0.0025, "rollout_sampling": "uniform",
+                 "delta_method": "one-pass", "rollout_rounds": 1, "rollout_epsilon": None},
+}
+#: Defaults of a preset's free inputs.
+PRESET_DEFAULTS = {
+    "icra2023": {"volume_samples": 1_000_000, "mass_samples": 100_000},
+    "l4dc2024": {"samples": 116_485, "outliers": 0, "volume_samples": 1_000_000,
+                 "curve_outliers": 100},
+}
+#: The flag of each preset option (for the refusal).
+_FLAGS = {"rollout_epsilon": "--rollout-epsilon", "rollout_beta": "--rollout-beta",
+          "rollout_rounds": "--rollout-rounds", "rollout_dt": "--rollout-dt",
+          "rollout_sampling": "--rollout-sampling", "delta_method": "--delta-method",
+          "rollout_samples": "--rollout-samples", "outliers": "--outliers"}
 
 
 @dataclass(frozen=True)
@@ -55,6 +83,18 @@ class EvaluationSettings:
         Seed of all sampling.
     record : int
         Trajectories kept for the example-rollout figure.
+    verification : {"icra2023", "l4dc2024"} or None
+        A paper's protocol (:data:`PRESETS`), which fixes the settings it names.
+    outliers : int or None
+        One pass: the outliers ``k`` fixed beforehand, ``eps`` then certified from
+        ``(N, beta, k)``; ``None``: ``eps`` given and ``k`` the most it allows.
+    volume_samples : int or None
+        Uniform states on which the presets estimate the learned and recovered volumes.
+    mass_samples : int or None
+        ICRA 2023: states of the recovered set (from the volume states) rolled out for its
+        mass-sampled violation rate; 0 or ``None``: none.
+    curve_outliers : int
+        L4DC 2024: the eps-against-volume curve runs over ``k = 0 .. curve_outliers``.
     """
 
     times: tuple[float, ...] | None = None
@@ -73,6 +113,11 @@ class EvaluationSettings:
     delta_method: str = "rounds"
     rollout_box: float = 2.0
     filter_margin: float = 0.1
+    verification: str | None = None
+    outliers: int | None = None
+    volume_samples: int | None = None
+    mass_samples: int | None = None
+    curve_outliers: int = 100
 
     #: Defaults per training profile. ``paper`` is Lin & Bansal's recipe (eps 1e-3,
     #: beta 1e-16: N = 75,683 states a round); ``quick`` keeps eps and loosens beta to
@@ -99,6 +144,11 @@ class EvaluationSettings:
                 "record": "rollout_record", "band_width": "band_width", "times": "eval_times",
                 "eval_samples": "eval_samples", "delta_method": "delta_method",
                 "rollout_box": "rollout_box", "filter_margin": "filter_margin"}
+        keys.update({"verification": "verification", "outliers": "outliers",
+                     "volume_samples": "volume_samples", "mass_samples": "mass_samples"})
+        preset = options.get("verification")
+        if preset is not None:
+            base.update(_preset(preset, options))
         for field_, key in keys.items():
             if options.get(key) is not None:
                 base[field_] = options[key]
@@ -108,6 +158,8 @@ class EvaluationSettings:
             base["rollouts"], base["samples"] = False, None
         if base.get("times") is not None:
             base["times"] = tuple(float(t) for t in base["times"])
+        if base.get("outliers") is not None and base.get("delta_method") == "one-pass":
+            base["epsilon"] = _certify(base, options)
         settings = cls(**base)
         settings.validate()
         return settings
@@ -142,6 +194,22 @@ class EvaluationSettings:
         if self.delta_method not in DELTA_METHODS:
             raise UsageError(f"--delta-method {self.delta_method!r}: choose from "
                              f"{', '.join(DELTA_METHODS)}")
+        if self.outliers is not None and not (isinstance(self.outliers, int)
+                                              and 0 <= self.outliers < MAX_SAMPLES):
+            raise UsageError(f"--outliers {self.outliers!r}: use a whole number of observed "
+                             "outliers from 0")
+        if self.outliers and self.delta_method != "one-pass":
+            raise UsageError(f"--outliers {self.outliers}: outliers belong to the one pass; "
+                             "add --delta-method one-pass (or --verification l4dc2024)")
+        if self.outliers is not None and self.samples is not None \
+                and self.outliers >= int(self.samples):
+            raise UsageError(f"--outliers {self.outliers}: must be below the samples "
+                             f"({self.samples})")
+        for name, flag in (("volume_samples", "--volume-samples"),
+                           ("mass_samples", "--mass-samples")):
+            value = getattr(self, name)
+            if value is not None and not 0 <= int(value) <= MAX_VOLUME_SAMPLES:
+                raise UsageError(f"{flag} {value!r}: use 0 to {MAX_VOLUME_SAMPLES:,}")
         if self.eval_samples is not None and not 1 <= int(self.eval_samples) <= MAX_EVAL_SAMPLES:
             raise UsageError(f"--eval-samples {self.eval_samples!r}: use 1 to {MAX_EVAL_SAMPLES:,}")
         if not self.band_width >= 0:
@@ -154,6 +222,11 @@ class EvaluationSettings:
             raise UsageError(f"--rollout-epsilon {self.epsilon:g} and --rollout-beta {self.beta:g} "
                              f"need more than {MAX_SAMPLES:,} rollouts a round; "
                              "raise epsilon or beta, or set --rollout-samples")
+
+    @property
+    def certified(self) -> bool:
+        """One pass with ``k`` fixed: eps is certified from ``(N, beta, k)``, not given."""
+        return self.delta_method == "one-pass" and self.outliers is not None
 
     def check_horizon(self, horizon: float) -> None:
         """Raise :class:`UsageError` unless ``horizon / dt`` is a whole number."""
@@ -175,9 +248,52 @@ class EvaluationSettings:
         return asdict(self)
 
 
+def _certify(base: dict[str, Any], options: Mapping[str, Any]) -> float:
+    """The eps that ``(N, beta, k)`` certify (the one pass with k fixed beforehand)."""
+    from reachbench.evaluation.conformal import certified_epsilon
+    from reachbench.evaluation.statistics import one_pass_sample_size
+
+    if options.get("rollout_epsilon") is not None:
+        raise UsageError(f"--rollout-epsilon {options['rollout_epsilon']!r} with --outliers: "
+                         "the one pass then certifies eps from the samples, beta and k; "
+                         "drop one of them")
+    beta, k = float(base.get("beta", EvaluationSettings.beta)), base["outliers"]
+    if not (isinstance(k, int) and k >= 0) or not 0 < beta < 1:
+        return EvaluationSettings.epsilon  # validate() names the bad value
+    n = base.get("samples") or one_pass_sample_size(EvaluationSettings.epsilon, beta, k)
+    base["samples"] = int(n)
+    if k >= n:
+        return EvaluationSettings.epsilon
+    return certified_epsilon(int(n), beta, k)
+
+
+def _preset(name: str, options: Mapping[str, Any]) -> dict[str, Any]:
+    """The settings of preset ``name``; a contradicting explicit option is refused."""
+    if name not in PRESETS:
+        raise UsageError(f"--verification {name!r}: choose from {', '.join(PRESETS)}")
+    keys = {"rollout_epsilon": "epsilon", "rollout_beta": "beta", "rollout_rounds": "rounds",
+            "rollout_dt": "dt", "rollout_sampling": "sampling", "delta_method": "delta_method",
+            "rollout_samples": "samples", "outliers": "outliers"}
+    fixed = {}
+    for option, value in PRESETS[name].items():
+        given = options.get(option)
+        if given is not None and given != value:
+            wanted = "left out" if value is None else f"{value!r}"
+            raise UsageError(f"{_FLAGS[option]} {given!r} contradicts --verification {name} "
+                             f"(which needs it {wanted}); drop one of them")
+        if value is not None or option == "rollout_samples":
+            fixed[keys[option]] = value
+    return {**PRESET_DEFAULTS[name], **fixed}
+
+
 def validate_options(request) -> None:
     """Reject bad evaluation options before any solver runs (for ``cmd_run``)."""
     settings = EvaluationSettings.from_options(request.options)
+    system = request.system
+    margin = request.options.get("filter_margin")
+    if margin is not None and margin != 0.1 and not hasattr(system, "nominal_control"):
+        raise UsageError(f"--filter-margin {margin!r}: {system.name} has no nominal "
+                         "controller, so there is no safety filter to tune; drop the flag")
     request.evaluation_times()  # times outside [0, T]
     if settings.rollouts and rollouts_supported(request.system, request.options) is None:
         settings.check_horizon(float(request.times[-1]))

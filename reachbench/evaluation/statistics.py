@@ -340,8 +340,9 @@ class OnePassDelta:
     kept_violators : int
         Sample violators still marked safe at ``delta`` (at most ``k``).
     safe_fraction : float
-        Share of the sample marked safe at ``delta`` (the recovered safe volume,
-        as a fraction of the domain when the sample is uniform on it).
+        Share of the sample claimed at ``delta`` (marked safe, or for reach problems able to
+        reach: the recovered volume, as a fraction of the domain when the sample is
+        uniform on it).
     failure_bound : float
         ``F(k; n, epsilon) <= beta``: the confidence actually reached is ``1 - failure_bound``.
     method : str
@@ -366,8 +367,15 @@ class OnePassDelta:
 
 def one_pass_delta(values: np.ndarray, violated: np.ndarray, *, epsilon: float = 1e-3,
                    beta: float = 1e-16, outliers: int | None = None,
-                   floor: float = 0.0) -> OnePassDelta:
+                   floor: float = 0.0, sense: str = "avoid") -> OnePassDelta:
     """The one-pass level: the ``(k + 1)``-th largest value among the sample's violators.
+
+    For ``sense="reach"`` (reach BRTs, BRSs and BRATs) the claimed set is
+    ``{V <= delta}``, a *violator* is a state that failed (did not reach the target, or
+    met the obstacle first), and the order flips: ``delta`` is the float just below the
+    ``(k + 1)``-th *smallest* value among the violators claimed at ``floor`` (so that it
+    leaves the closed set), at most ``floor``. It is the avoid rule applied to ``-V``,
+    so the guarantee is the same.
 
     Parameters
     ----------
@@ -439,11 +447,21 @@ def one_pass_delta(values: np.ndarray, violated: np.ndarray, *, epsilon: float =
         raise ValueError(f"{n} samples with {k} outliers certify epsilon={epsilon:g} only at "
                          f"beta={failure:.3g} > {beta:g}; need n >= "
                          f"{one_pass_sample_size(epsilon, beta, k)}")
-    w = np.sort(v[bad & (v > floor)])[::-1]  # violators marked safe at the floor, NaN dropped
-    delta = float(w[k]) if w.size > k else float(floor)
-    safe = v > delta
+    if sense == "avoid":
+        w = np.sort(v[bad & (v > floor)])[::-1]  # violators marked safe at the floor, NaN dropped
+        delta = float(w[k]) if w.size > k else float(floor)
+        safe = v > delta
+        claim, fail = f"marked safe (V > {delta:.4g})", "violates"
+    elif sense == "reach":
+        w = np.sort(v[bad & (v <= floor)])  # failures claimed at the floor, NaN dropped
+        with np.errstate(under="ignore"):  # a failure at V = 0 steps to a subnormal
+            delta = float(np.nextafter(w[k], -np.inf)) if w.size > k else float(floor)
+        safe = v <= delta
+        claim, fail = f"marked able to reach the target (V <= {delta:.4g})", "fails"
+    else:
+        raise ValueError(f"sense={sense!r} is not 'avoid' or 'reach'")
     guarantee = (f"with confidence >= 1 - {failure:.3g} (asked 1 - {beta:g}), a state drawn "
-                 f"uniformly from the domain is marked safe (V > {delta:.4g}) and violates with "
+                 f"uniformly from the domain is {claim} and {fail} with "
                  f"probability <= {epsilon:g} ({n} samples, {k} outliers allowed)")
     return OnePassDelta(delta=delta, k=k, n=n, epsilon=float(epsilon), beta=float(beta),
                         floor=float(floor), violators=int(w.size),
@@ -469,7 +487,7 @@ def describe_delta(result: DeltaRecovery | OnePassDelta, sense: str = "avoid") -
     """One line naming the method, the level and its guarantee, for either method.
 
     ``sense`` is the one ``recover_delta`` ran with (a :class:`DeltaRecovery` does
-    not record it); the one pass is for avoid problems only and ignores it.
+    not record it); a one-pass result names its own claim.
     """
     if isinstance(result, OnePassDelta):
         return f"delta = {result.delta:.4g} [{DELTA_METHODS['one-pass']}]: {result.guarantee}"

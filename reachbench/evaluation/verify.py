@@ -26,22 +26,11 @@ from typing import Any
 import numpy as np
 
 from reachbench.core.hashing import canonical_json
+from reachbench.evaluation.outcomes import TERMS  # re-exported: the reports' wording
 from reachbench.evaluation.recentring import recentred
 from reachbench.evaluation.settings import EvaluationSettings
 
-#: Metric names and wording per sense ("avoid" / "reach").
-TERMS = {
-    "avoid": {"marked": "rollout_marked_safe", "failures": "rollout_violations",
-              "rate": "rollout_violation_rate_pct", "ucb": "rollout_violation_ucb_pct",
-              "volume": "recovered_safe_volume_pct", "false": "recovered_false_safe_pct",
-              "claim": "marked safe", "fail": "violate", "set": "V > {:.4g}",
-              "bad": "unsafe"},
-    "reach": {"marked": "rollout_marked_reach", "failures": "rollout_failures",
-              "rate": "rollout_failure_rate_pct", "ucb": "rollout_failure_ucb_pct",
-              "volume": "recovered_reach_volume_pct", "false": "recovered_false_reach_pct",
-              "claim": "marked able to reach the target", "fail": "fail to reach it",
-              "set": "V <= {:.4g}", "bad": "unable to reach the target"},
-}
+__all__ = ["TERMS", "verify_solver"]
 
 
 def verify_solver(ctx, name: str, disturbance: str, settings: EvaluationSettings,
@@ -151,9 +140,13 @@ def verify_solver(ctx, name: str, disturbance: str, settings: EvaluationSettings
                "dt": settings.dt, "time_s": elapsed}
     _save_rollouts(ctx, name, disturbance, result, v0)
     _record_examples(ctx, name, disturbance, result, v0, run, settings)
-    if settings.rounds > 0 and settings.delta_method == "one-pass" and sense == "avoid":
-        summary["delta"] = _one_pass(ctx, name, lambda states: bad(run(states)), settings,
-                                     horizon, scope)
+    if settings.rounds > 0 and settings.delta_method == "one-pass":
+        from reachbench.evaluation.protocols import one_pass
+
+        # a uniform rollout sample is the one pass's own sample: not drawn twice
+        reuse = (drawn, v_all, keep, bad(result)) if settings.sampling == "uniform" else None
+        summary["delta"] = one_pass(ctx, name, lambda states: bad(run(states)), settings,
+                                    horizon, scope, sense, reuse)
     elif settings.rounds > 0:
         first = (x0, v0, bad(result)) if m >= settings.scenario_size else None
 
@@ -164,35 +157,13 @@ def verify_solver(ctx, name: str, disturbance: str, settings: EvaluationSettings
         _add_delta_metrics(ctx, name, rec, scope, horizon, sense)
         summary["delta"] = {"delta": rec.delta, "verified": rec.verified,
                             "rounds": [_finite(asdict(r)) for r in rec.rounds]}
+        if settings.verification == "icra2023":
+            from reachbench.evaluation.protocols import icra_volumes
+
+            summary["icra2023"] = icra_volumes(ctx, name, model, rec.delta, rec.verified,
+                                               lambda states: bad(run(states)), settings,
+                                               horizon, scope, sense)
     return summary
-
-
-def _one_pass(ctx, name, failed, settings, horizon, scope) -> dict[str, Any]:
-    """The one-pass delta level (Lin & Bansal 2024): one uniform sample, rollouts from its
-    marked-safe part, delta an order statistic of the violators' values."""
-    from reachbench.evaluation.rollouts import sample_uniform
-    from reachbench.evaluation.statistics import describe_delta, one_pass_delta, one_pass_sample_size
-
-    model = ctx.models[name]
-    n = int(settings.samples or one_pass_sample_size(settings.epsilon, settings.beta))
-    states = sample_uniform(ctx.system, n, np.random.default_rng(settings.seed + 1))
-    values = np.asarray(model.value(states, horizon), dtype=float)
-    violated = np.zeros(n, dtype=bool)
-    safe = values > 0
-    if safe.any():
-        violated[safe] = failed(states[safe])
-    res = one_pass_delta(values, violated, epsilon=settings.epsilon, beta=settings.beta)
-    details = canonical_json({"method": res.method, "k": res.k, "guarantee": res.guarantee})
-    ctx.add_metric(name, "delta_level", res.delta, "", **scope, details=details)
-    ctx.add_metric(name, "delta_verified", 1.0, "bool", **scope, details=details)
-    ctx.add_metric(name, "delta_rounds", 1, "count", **scope)
-    ctx.add_metric(name, "delta_samples", n, "count", **scope)
-    ctx.add_metric(name, "delta_epsilon", res.epsilon, "", **scope)
-    ctx.add_metric(name, "delta_beta", res.beta, "", **scope)
-    ctx.add_metric(name, "recovered_safe_volume_pct", 100.0 * res.safe_fraction, "%", **scope,
-                   details=canonical_json({"from": f"{n} uniform samples"}))
-    ctx.note(f"{name} delta-level: {describe_delta(res)}")
-    return {"delta": res.delta, "verified": True, "method": res.method, "k": res.k}
 
 
 def _recover(sample, verify, settings, first, sense):

@@ -55,14 +55,16 @@ DEFAULT_OPTIONS: Mapping[str, Any] = MappingProxyType({
     # the least-restrictive safety filter of systems with a nominal controller
     # (reachbench.evaluation.safety_filter): override the nominal input once V > -margin
     "filter_margin": 0.1,
+    # a paper's verification protocol and its inputs (reachbench.evaluation.settings.PRESETS)
+    "verification": None, "outliers": None, "volume_samples": None, "mass_samples": None,
     # the reference (reachbench.harness.references)
     "reference": None, "reference_grid": None, "reference_check": "auto",
+    # score a solver with non-finite values on its finite part (reachbench.evaluation.finite)
+    "score_finite_part": False,
 })
 DEFAULT_GRID = 101
 DEFAULT_TIMES = 11
 #: Saved times of a run: each holds a full copy of every value function.
-    # score a solver with non-finite values on its finite part (reachbench.evaluation.finite)
-    "score_finite_part": False,
 MIN_TIMES, MAX_TIMES = 2, 10_000
 
 
