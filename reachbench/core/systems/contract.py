@@ -216,8 +216,9 @@ def check_hamiltonian(system: AbstractSystem, seed: int = 1, n: int = 200,
         lo_s, hi_s = [a for a, _ in b], [c for _, c in b]
         trials = _vertices(lo_s, hi_s) + [tuple(a + (c - a) * rng.random(n) for a, c in b)
                                           for _ in range(draws if b else 0)]
-        # this player maximises p . f when role * control_sign > 0 (avoid: the control)
-        sense = role * system.control_sign
+        # this player maximises p . f when role * (+1 avoid, -1 reach) > 0: from the mode
+        # itself, not control_sign, which a wrong system may have wrong too
+        sense = role * (1.0 if system.mode == "avoid" else -1.0)
         worst = np.zeros(n, dtype=bool)
         gain = 0.0
         for alt in trials:
