@@ -47,6 +47,53 @@ def check_destination(path: Path, flag: str) -> None:
         raise UsageError(f"{flag} {path}: folder {parent} is not writable; choose another path")
 
 
+#: The header of a table ``compare --csv`` writes: how ``--overwrite`` knows the file is its own.
+COMPARE_COLUMNS = ["solver", "metric", "A", "B", "B - A", "change %", "verdict"]
+
+
+def check_compare_csv(path: Path, overwrite: bool) -> None:
+    """``compare --csv``: the rules of ``run --out`` for one file, checked before any work.
+
+    A new path is written; an existing file only with ``overwrite`` and only if an
+    earlier ``compare`` wrote it (its first line is :data:`COMPARE_COLUMNS`); never a
+    file inside a run folder or a cache, whatever the flags.
+
+    Raises
+    ------
+    UsageError
+        One line naming the path and the fix.
+    """
+    from reachbench.harness.runfolder import read_manifest
+    from reachbench.harness.store import default_results_dir
+
+    check_destination(path, "--csv")
+    where = path.absolute()
+    cache = (default_results_dir() / "cache").absolute()
+    for folder in where.parents:
+        if read_manifest(folder) is not None:
+            raise UsageError(f"--csv {path}: lies inside the run folder {folder}, whose files "
+                             "only `reachbench run` writes; write the table elsewhere")
+        if folder == cache or (folder.name == "cache" and any(
+                (folder / kind).is_dir() for kind in ("grid", "hj", "neural"))):
+            raise UsageError(f"--csv {path}: lies inside the cache {folder}; write the table "
+                             "elsewhere")
+    if not (path.exists() or path.is_symlink()):
+        return
+    if path.is_symlink() or not path.is_file():
+        raise UsageError(f"--csv {path}: is a link or not a plain file; choose a new file")
+    try:
+        with open(path, encoding="utf-8") as fh:
+            ours = fh.readline().rstrip("\r\n") == ",".join(COMPARE_COLUMNS)
+    except (OSError, UnicodeDecodeError):
+        ours = False
+    if not ours:
+        raise UsageError(f"--csv {path}: exists and was not written by `reachbench compare`; "
+                         "nothing was changed; choose a new file")
+    if not overwrite:
+        raise UsageError(f"--csv {path}: holds an earlier comparison; pass --overwrite to "
+                         "replace it, or choose a new file")
+
+
 def _write_csv(frame, path: Path, flag: str) -> None:
     from reachbench.core.io import atomic_open
 
@@ -149,12 +196,12 @@ def cmd_compare(args) -> int:
     from reachbench.reporting.tables import markdown_table
 
     if args.csv:
-        check_destination(args.csv, "--csv")
+        check_compare_csv(args.csv, args.overwrite)
     a, b = _run_metrics(args.run_a), _run_metrics(args.run_b)
     rows = compare_runs(a, b)
     if not args.all:
         rows = [r for r in rows if not r["informational"]]
-    columns = ["solver", "metric", "A", "B", "B - A", "change %", "verdict"]
+    columns = COMPARE_COLUMNS
     if args.csv:  # before printing: a failed write prints nothing but the error
         _write_csv(pd.DataFrame(rows, columns=columns), args.csv, "--csv")
     print(f"A = {args.run_a}\nB = {args.run_b}\n")
@@ -201,7 +248,12 @@ def add_parsers(sub) -> None:
     p.add_argument("run_b", type=Path, metavar="DIR_B", help="second run folder (B)")
     p.add_argument("--all", action="store_true",
                    help="include timings and counts (informational metrics). Default: off")
-    p.add_argument("--csv", type=Path, default=None, help="also write the table to this CSV file")
+    p.add_argument("--csv", type=Path, default=None,
+                   help="also write the table to this CSV file: a new path (never one inside a "
+                        "run folder or the cache)")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace --csv if an earlier `reachbench compare` wrote it (nothing "
+                        "else is ever replaced)")
 
     p = sub.add_parser(
         "check", help="regression-check a run folder against a baseline CSV",

@@ -122,3 +122,48 @@ def test_finite_solvers_report_zero_nonfinite_values(tmp_path, capsys):
     rows = frame[frame.metric == "nonfinite_values"]
     assert list(rows.solver) == ["grid"] and rows.value.iloc[0] == 0
     assert "Non-finite" not in (out_dir / "report.md").read_text()
+
+
+# -- compare --csv -------------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def two_runs(tmp_path_factory):
+    root = tmp_path_factory.mktemp("compare")
+    for name in ("a", "b"):
+        assert main([*FAST, "--out", str(root / name), "--results", str(root / "r")]) == 0
+    return root
+
+
+def _snapshot(root):
+    return {p: p.read_bytes() for p in sorted(root.rglob("*")) if p.is_file()}
+
+
+@pytest.mark.parametrize("target", ["a/metrics.csv", "a/manifest.json", "a/report.md",
+                                    "a/grid/value.npz", "a/grid/new.csv", "notes.txt",
+                                    "baseline.csv", "CACHE"])
+def test_compare_csv_never_replaces_what_it_did_not_write(two_runs, capsys, target):
+    root = two_runs
+    (root / "notes.txt").write_text("my notes")
+    if not (root / "baseline.csv").exists():
+        assert main(["check", str(root / "a"), "--baseline", str(root / "baseline.csv"),
+                     "--update"]) == 0
+        capsys.readouterr()
+    if target == "CACHE":
+        target = next((root / "r" / "cache" / "grid").rglob("*.npz")).relative_to(root)
+    before = _snapshot(root)
+    for extra in ([], ["--overwrite"]):
+        code, out, err = _run(capsys, "compare", str(root / "a"), str(root / "b"),
+                              "--csv", str(root / target), *extra)
+        assert code == 2 and out == "" and err.count("\n") == 1, err
+        assert "--csv" in err
+    assert _snapshot(root) == before
+
+
+def test_compare_csv_replaces_its_own_table_only_with_overwrite(two_runs, tmp_path, capsys):
+    table = tmp_path / "table.csv"
+    args = ["compare", str(two_runs / "a"), str(two_runs / "b"), "--csv", str(table)]
+    assert _run(capsys, *args)[0] == 0
+    first = table.read_bytes()
+    code, _, err = _run(capsys, *args)
+    assert code == 2 and "--overwrite" in err and table.read_bytes() == first
+    assert _run(capsys, *args, "--overwrite")[0] == 0
+    assert pd.read_csv(table).columns.tolist()[:2] == ["solver", "metric"]
