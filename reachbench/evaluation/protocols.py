@@ -28,8 +28,11 @@ from reachbench.evaluation.outcomes import TERMS
 
 #: Words per sense in the metric names.
 WORDS = {"avoid": ("safe", "violation"), "reach": ("reach", "failure")}
-#: Seed offsets of the protocols' own samples (the rollouts use ``seed``, the rounds ``seed + 1``).
-VOLUME_SEED, MASS_SEED = 3, 4
+#: Seed offset of the volume states (the rollouts use ``seed``, the rounds ``seed + 1``).
+VOLUME_SEED = 3
+#: Folder of a run with the eps-against-volume curves, one ``<solver>-<disturbance>.npz`` each
+#: (not under ``rollouts/``, whose files are all per-rollout outcomes).
+CURVES = "outlier_curves"
 
 
 def one_pass(ctx, name: str, failed, settings, horizon: float, scope: dict, sense: str,
@@ -120,7 +123,7 @@ def _l4dc(ctx, name, model, values, violated, res, settings, horizon, scope, sen
     curve = outlier_curve(values, violated, res.beta, settings.curve_outliers, sense,
                           volume_values=vol)
     rows = [asdict(p) for p in curve]
-    path = ctx.staging / "rollouts" / f"{name}-{scope.get('disturbance', 'reference')}-outlier-curve.npz"
+    path = ctx.staging / CURVES / f"{name}-{scope.get('disturbance', 'reference')}.npz"
     path.parent.mkdir(parents=True, exist_ok=True)
     with atomic_open(path) as fh:
         np.savez_compressed(fh, **{key: np.asarray([r[key] for r in rows]) for key in rows[0]},

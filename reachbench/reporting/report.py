@@ -22,6 +22,7 @@ from reachbench.core.io import write_text
 from reachbench.reporting.blocks import (Bullets, Figure, Heading, Paragraph, Report,  # noqa: F401
                                          Table, fmt, to_html, to_markdown)
 from reachbench.evaluation.verify import TERMS
+from reachbench.reporting.conformal_figure import protocol_section
 from reachbench.reporting.rollout_report import rollout_section
 
 log = logging.getLogger(__name__)
@@ -128,6 +129,7 @@ def build_report(frame, manifest: Mapping[str, Any], folder: Path) -> Report:
             shown[own] = key
             rep.blocks += _reference_error(lookup, key, taus, ev.get("below_resolution"))
     rep.blocks += rollout_section(lookup, solvers, ev)
+    rep.blocks += protocol_section(lookup, solvers, ev)  # --verification: the papers' terms
     listed = ev.get("figures") or [  # a folder from before figures were listed: take them all
         {"path": f"figures/{p.name}", "caption": p.stem.replace("_", " ")}
         for p in sorted((Path(folder) / "figures").glob("*.png"))]

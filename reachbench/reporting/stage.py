@@ -39,9 +39,10 @@ def report_run(ctx) -> None:
 def _case_study_figures():
     """The paper's case-study figures: ``(folder, system, models, reference, manifest) ->
     [{path, caption}]``, an empty list when the run is not their case."""
-    from reachbench.reporting import collision9d_figures, passage_figures
+    from reachbench.reporting import collision9d_figures, conformal_figure, passage_figures
 
-    return (collision9d_figures.run_figures, passage_figures.run_figures)
+    return (collision9d_figures.run_figures, passage_figures.run_figures,
+            conformal_figure.run_figures)
 
 
 STAGE = Stage("reporting", report_run, after_tables=True)

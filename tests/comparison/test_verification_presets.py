@@ -189,7 +189,7 @@ def test_l4dc_preset_reports_the_certified_eps_the_assured_volume_and_the_curve(
     vol_k = [p["volume_pct"] for p in curve]
     assert eps_k == sorted(eps_k) and vol_k == sorted(vol_k)
     assert curve[0]["volume_pct"] == pytest.approx(assured)
-    saved = np.load(tmp_path / "rollouts" / "approx-reference-outlier-curve.npz")
+    saved = np.load(tmp_path / "outlier_curves" / "approx-reference.npz")
     assert np.array_equal(saved["k"], np.arange(13))
 
 
@@ -230,4 +230,28 @@ def test_filter_margin_without_a_nominal_controller_is_refused(tmp_path, capsys)
     assert main(argv) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "--filter-margin" in err[0] and "nominal" in err[0]
+    assert not (tmp_path / "run").exists()
+
+
+def test_l4dc_preset_end_to_end_writes_its_table_section_and_figure(tmp_path):
+    out = tmp_path / "run"
+    assert main(["run", "integrator1d", "--solvers", "grid", "--grid", "41", "--accuracy", "low",
+                 "--verification", "l4dc2024", "--rollout-samples", "1500", "--volume-samples",
+                 "4000", "--results", str(tmp_path / "results"), "--out", str(out)]) == 0
+    metrics = (out / "metrics.csv").read_text()
+    assert "l4dc2024_assured_reach_volume_pct" in metrics
+    assert "l4dc2024_certified_epsilon" in metrics
+    report = (out / "report.md").read_text()
+    assert "Verification in the papers' terms" in report and "figures failed" not in report
+    assert (out / "figures" / "eps_volume_grid-reference.png").is_file()
+    assert (out / "outlier_curves" / "grid-reference.npz").is_file()
+
+
+def test_a_preset_conflict_on_the_command_line_is_one_line_and_exit_2(tmp_path, capsys):
+    argv = ["run", "integrator1d", "--solvers", "grid", "--grid", "21", "--verification",
+            "icra2023", "--rollout-epsilon", "0.01", "--results", str(tmp_path / "results"),
+            "--out", str(tmp_path / "run")]
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--verification icra2023" in err[0]
     assert not (tmp_path / "run").exists()
