@@ -22,6 +22,9 @@ ENCODINGS = ("sincos", "scale")
 SCHEDULES = ("constant", "cosine", "step")
 ENGINES = ("fused", "autograd")
 LOSSES = ("l1", "l2")
+#: Which residual sign ``negative_weight`` falls on, by its effect on the set {V <= 0}
+#: (``avoid_weighting``, ``reach_weighting``; :func:`neural.losses.sign_weights`).
+SIGN_RULES = ("shrink", "grow", "neutral")
 #: Seeds both torch (any 64-bit integer) and numpy (non-negative; the rollouts default
 #: to the training seed) accept.
 
@@ -84,6 +87,16 @@ class TrainingConfig:
         V (a larger weight biases V up, towards false-safe; weight 1 leaves the
         BRT too large); a lighter final weight keeps the branch chosen early and
         trims the bias.
+    avoid_weighting, reach_weighting
+        Which residual sign the weight above falls on, per problem sense
+        (``system.mode``: avoid, or reach with reach-avoid), named by its effect on
+        the set ``{V <= 0}`` (:func:`neural.losses.sign_weights`): ``shrink``
+        (negative residuals, V errs up: towards false-safe in an avoid problem,
+        towards false-unreach in a reach one), ``grow`` (positive residuals) or
+        ``neutral`` (weight 1). ``negative_weight`` keeps its name from when only
+        ``shrink`` existed. Both are ``shrink``: on closed-form reach problems the
+        mirrored ``grow`` left 1.5-2x the false-reach volume (issue 19,
+        reports/BENCHMARKS.md; ``tests/neural/test_reach_training.py`` holds it).
     engine
         ``fused``: hand-written derivatives of the sine MLP (:mod:`neural.fused`,
         about twice as fast on a CPU); ``autograd``: double backward through
@@ -122,6 +135,8 @@ class TrainingConfig:
     negative_weight: float = 1.0
     negative_weight_until: float = 1.0
     negative_weight_final: float = 1.0
+    avoid_weighting: str = "shrink"
+    reach_weighting: str = "shrink"
     loss: str = "l1"
     engine: str = "fused"
     checkpoint_every: int = 1000
@@ -138,7 +153,8 @@ class TrainingConfig:
     def validate(self) -> None:
         """Raise :class:`UsageError` naming the first field out of range."""
         choices = {"activation": ACTIVATIONS, "form": FORMS, "periodic_encoding": ENCODINGS,
-                   "lr_schedule": SCHEDULES, "loss": LOSSES, "engine": ENGINES}
+                   "lr_schedule": SCHEDULES, "loss": LOSSES, "engine": ENGINES,
+                   "avoid_weighting": SIGN_RULES, "reach_weighting": SIGN_RULES}
         for name, allowed in choices.items():
             if getattr(self, name) not in allowed:
                 raise UsageError(f"--neural-set {name}={getattr(self, name)!r}: "

@@ -39,7 +39,7 @@ from .checkpoint import (CHECKPOINT, CONFIG, LOG, LOG_HASH, DamagedFile, append_
 from .config import TrainingConfig
 from .device import keep_freed_memory, resolve_device, torch_threads
 from .forms import ModelSpec, ValueModel, value_and_derivatives
-from .losses import hji_residual, training_loss
+from .losses import hji_residual, sense, sign_weights, training_loss
 from .sampling import Sampler
 from .schedule import learning_rate
 from .warm_start import Prior, PriorPool, supervised_step
@@ -158,6 +158,7 @@ class _Run:
     def __init__(self, system, problem, config, workdir, seed, device, metadata,
                  prior=None) -> None:
         self.system, self.problem, self.config, self.prior = system, problem, config, prior
+        self.sense = sense(system)  # which sign rule of the residual weight applies
         self.pool: PriorPool | None = None  # the prior's samples, at the first warm-start step
         self.workdir, self.seed, self.device, self.metadata = workdir, int(seed), device, metadata
         self.model = build_model(system, problem, config, seed, device)
@@ -251,12 +252,14 @@ class _Run:
         x, tau = self.sampler.sample(self.step, self.seed)
         b = self.model.boundary(x) if c.form == "vanilla" else None
         early = self.step < c.negative_weight_until * c.total_steps
-        weight = c.negative_weight if early else c.negative_weight_final
+        negative, positive = sign_weights(
+            self.sense, c.negative_weight if early else c.negative_weight_final,
+            c.avoid_weighting if self.sense == "avoid" else c.reach_weighting)
 
         def loss_fn(v, dvdt, dvdx):
             return training_loss(self.system, self.problem, c.form, x, tau, v, dvdt, dvdx, b,
                                  pde_active=pde_active, pde_weight=c.pde_weight, kind=c.loss,
-                                 negative_weight=weight)
+                                 negative_weight=negative, positive_weight=positive)
 
         self.optimizer.zero_grad(set_to_none=True)
         if pde_active and self.fused:
