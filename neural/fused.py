@@ -42,8 +42,36 @@ class _Cache:
 
 
 def supports(model: ValueModel) -> bool:
-    """Whether the fused path applies (sine activation)."""
-    return model.spec.activation == "sine"
+    """Whether the fused path applies: one sine activation throughout (also given as a list
+    of ``"sine"`` per layer, as DeepReach run folders do)."""
+    from .model import Sine
+
+    net = getattr(model, "net", None)  # a foreign model (reachbench.verify) has none
+    return isinstance(getattr(net, "act", None), Sine)
+
+
+@torch.no_grad()
+def value_and_input_grad(net, e: torch.Tensor):
+    """``y`` (N,) and ``g_0 = dy/de`` (N, F) for inference, in place where it can be.
+
+    The same numbers as :func:`forward_with_input_grad` (to rounding: the products are
+    taken in the same order) with one (N, width) temporary per layer fewer: the sine
+    overwrites its pre-activation and the backward chain overwrites the cosines. A
+    rollout step of a 3 x 512 network is these six matmuls and little else.
+    """
+    omega = net.act.omega0
+    layers = net.linears
+    a, cosines = e, []
+    for layer in layers[:-1]:
+        u = torch.addmm(layer.bias, a, layer.weight.t()).mul_(omega)
+        cosines.append(torch.cos(u).mul_(omega))
+        a = u.sin_()
+    out = layers[-1]
+    y = torch.addmm(out.bias, a, out.weight.t()).squeeze(-1)
+    delta = cosines[-1].mul_(out.weight)
+    for k in range(len(layers) - 2, 0, -1):
+        delta = cosines[k - 1].mul_(delta @ layers[k].weight)
+    return y, delta @ layers[0].weight
 
 
 @torch.no_grad()
@@ -124,7 +152,7 @@ def value_and_derivatives(model: ValueModel, x: torch.Tensor, tau: torch.Tensor)
     """Inference: ``V``, ``dV/dtau``, ``grad_x V`` without building a training graph."""
     with torch.no_grad():
         e = model.encoding(x, tau)
-        y, g0, _ = forward_with_input_grad(model.net, e)
+        y, g0 = value_and_input_grad(model.net, e)
     v, dt, dx = derivatives_from_output(model, x, tau, y, g0, create_graph=False)
     return v.detach(), dt.detach(), dx.detach()
 

@@ -1,0 +1,247 @@
+"""``reachbench.verify``: the command line's verification, called from Python.
+
+For notebooks and for networks that are not DeepReach's MLP::
+
+    import reachbench
+
+    result = reachbench.verify(model, "air3d", grid=51)
+    result.metrics          # the tidy table of metrics.csv (a pandas DataFrame)
+    result.figures          # {name: path} of the figures
+    result.write("runs/mine")
+
+One code path with ``reachbench run``: the call builds the same
+:class:`~reachbench.harness.spec.RunSpec` (``options`` are the run options by their
+long flag names, ``rollout_samples=`` for ``--rollout-samples``) and runs the same
+:func:`reachbench.pipeline.run`: solvers, evaluation, report, run folder.
+
+``model`` may be
+
+* a path: a native checkpoint (``model.pt``), a DeepReach checkpoint file or run
+  folder -- exactly what ``--checkpoint`` takes (``system=None`` reads the system
+  from a DeepReach run folder, like ``reachbench verify RUN_DIR``);
+* a ``torch.nn.Module`` called as ``model(t, x)`` with ``t`` the time-to-go of shape
+  ``(N, 1)`` and ``x`` the states ``(N, n)``, returning ``V`` of shape ``(N,)`` or
+  ``(N, 1)``; gradients by autograd;
+* any other callable with the same convention on float64 numpy arrays; its gradients
+  (for the controller and the rollouts' worst-case disturbance) are central finite
+  differences (``fd_step`` times each axis's width), and the result says so: the
+  metric ``gradient_finite_differences`` is 1, :attr:`Verification.finite_differences`
+  is ``True`` and a note names the step.
+
+Periodic axes reach the model wrapped into the domain's period. Neither torch nor
+numba is imported before the call.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import shutil
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from reachbench.core.errors import UsageError
+
+__all__ = ["Verification", "verify"]
+
+
+@dataclass
+class Verification:
+    """What :func:`verify` returns: the run folder it wrote and what is in it.
+
+    Attributes
+    ----------
+    folder : Path
+        The run folder (``metrics.csv``, ``manifest.json``, figures, report).
+    metrics : pandas.DataFrame
+        ``metrics.csv`` as written (one row per solver, metric and key).
+    manifest : dict
+        ``manifest.json``.
+    notes : list of str
+        The lines ``reachbench run`` prints before its table.
+    summary : str
+        What ``reachbench run`` prints at the end.
+    """
+
+    folder: Path
+    metrics: Any
+    manifest: dict
+    notes: list[str] = field(default_factory=list)
+    summary: str = ""
+
+    @property
+    def figures(self) -> dict[str, Path]:
+        """Every figure of the run by its path in the folder (``figures/rollouts.png``)."""
+        return {p.relative_to(self.folder).as_posix(): p
+                for p in sorted(self.folder.rglob("*.png"))}
+
+    @property
+    def report(self) -> Path:
+        """The self-contained ``report.html``."""
+        return self.folder / "report.html"
+
+    @property
+    def finite_differences(self) -> bool:
+        """Whether the network's gradients were central finite differences (a callable)."""
+        rows = self.metrics[self.metrics["metric"] == "gradient_finite_differences"]
+        return bool(len(rows)) and bool(rows["value"].iloc[0] == 1)
+
+    def write(self, path: str | os.PathLike) -> Path:
+        """Copy the run folder (its report included) to ``path``, a new or empty folder.
+
+        Raises
+        ------
+        UsageError
+            When ``path`` exists and is not an empty folder.
+        """
+        path = Path(path)
+        if path.exists() and not (path.is_dir() and not any(path.iterdir())):
+            raise UsageError(f"write({str(path)!r}): exists and is not an empty folder; "
+                             "choose a new path")
+        if path.exists():
+            path.rmdir()
+        shutil.copytree(self.folder, path)
+        return path
+
+    def __repr__(self) -> str:
+        return f"Verification({str(self.folder)!r}, {len(self.metrics)} metrics)"
+
+
+def _is_module(model: Any) -> bool:
+    torch = sys.modules.get("torch")  # a torch module implies torch is imported already
+    return torch is not None and isinstance(model, torch.nn.Module)
+
+
+def _checkpoint(model: Any, fd_step: float | None) -> tuple[str, str | None]:
+    """``(checkpoint option, in-memory id or None)`` for ``model``."""
+    from reachbench.harness.runners import foreign_model
+
+    if isinstance(model, (str, os.PathLike)):
+        if fd_step is not None:
+            raise UsageError("fd_step applies to a plain callable; a checkpoint's network "
+                             "has autograd gradients (drop fd_step)")
+        return str(model), None
+    if _is_module(model):
+        if fd_step is not None:
+            raise UsageError("fd_step applies to a plain callable; a torch module has autograd "
+                             "gradients (drop fd_step)")
+        ref = foreign_model.register(model, "module")
+    elif callable(model):
+        ref = foreign_model.register(model, "callable",
+                                     foreign_model.FD_STEP if fd_step is None else fd_step)
+    else:
+        raise UsageError(f"model {type(model).__name__}: give a checkpoint path, a run folder, "
+                         "a torch.nn.Module or a callable model(t, x)")
+    return ref, ref
+
+
+def _system(system: Any, parameters: dict | None, checkpoint: str):
+    from reachbench.core.systems import AbstractSystem, make_system
+
+    if system is None:
+        from reachbench.harness.runners.neural import run_folder_system
+
+        found = run_folder_system(checkpoint) if not checkpoint.startswith("memory:") else None
+        if found is None:
+            raise UsageError("system=None reads the system from a DeepReach run folder; give "
+                             "system= (a name, FILE.py:CLASS or an AbstractSystem) for this model")
+        name, overrides = found
+        return make_system(name, {**overrides, **(parameters or {})})
+    if isinstance(system, AbstractSystem):
+        if parameters:
+            system = dataclasses.replace(system, **parameters)
+        try:
+            system.validate()
+        except ValueError as exc:
+            raise UsageError(f"system {system.name}: {exc}") from None
+        return system
+    if isinstance(system, str):
+        return make_system(system, parameters)
+    raise UsageError(f"system {system!r}: give a name, a FILE.py:CLASS / MODULE:CLASS spec or "
+                     "an AbstractSystem instance")
+
+
+def verify(model: Any, system: Any = None, reference: str | None = None, *,
+           solvers: str | tuple[str, ...] | None = None, grid: int | tuple[int, ...] = 101,
+           times: int = 11, out: str | os.PathLike | None = None,
+           results: str | os.PathLike | None = None, parameters: dict[str, Any] | None = None,
+           use_cache: bool = True, overwrite: bool = False, fd_step: float | None = None,
+           progress: bool = False, **options: Any) -> Verification:
+    """Verify ``model`` on ``system`` like ``reachbench run SYSTEM --checkpoint ...``.
+
+    Parameters
+    ----------
+    model : path, torch.nn.Module or callable
+        See the module's docstring for the calling convention and shapes.
+    system : str, AbstractSystem or None
+        A built-in name, a ``FILE.py:CLASS`` / ``MODULE:CLASS`` spec, an entry point
+        name, or an instance; ``None`` reads it from a DeepReach run folder ``model``.
+    reference : str, optional
+        ``--reference``: what the network is scored against (default: the grid where
+        it runs, else the system's projection or bound).
+    solvers : str or tuple of str, optional
+        Default ``grid,neural`` up to 3-D, else ``neural`` (as ``reachbench verify``).
+    grid, times, out, results, use_cache, overwrite
+        ``--grid``, ``--times``, ``--out``, ``--results``, not ``--no-cache``,
+        ``--overwrite``.
+    parameters : dict, optional
+        ``--set`` values of the system's parameters.
+    fd_step : float, optional
+        A callable's finite-difference step as a fraction of each axis's width
+        (default 1e-3).
+    progress : bool
+        Progress bars on stderr.
+    **options
+        Every other run option by its long flag name (``rollout_samples=409``).
+
+    Returns
+    -------
+    Verification
+
+    Raises
+    ------
+    UsageError
+        For a bad model, system or option, before anything is written.
+    """
+    from reachbench import pipeline
+    from reachbench.cli import VERIFY_GRID_DIM
+    from reachbench.harness.runfolder import check_results, default_out
+    from reachbench.harness.runners import foreign_model
+    from reachbench.harness.solvers import parse_solvers
+    from reachbench.harness.spec import RunSpec
+    from reachbench.harness.store import default_results_dir
+    from reachbench.reporting.tables import summary
+
+    if "checkpoint" in options:
+        raise UsageError("checkpoint=: pass the checkpoint as the model argument")
+    checkpoint, ref = _checkpoint(model, fd_step)
+    try:
+        system_obj = _system(system, parameters, checkpoint)
+        if solvers is None:
+            solvers = "grid,neural" if system_obj.state_dim <= VERIFY_GRID_DIM else "neural"
+        names = parse_solvers(solvers if isinstance(solvers, str) else ",".join(solvers))
+        if "neural" not in names:
+            raise UsageError(f"solvers={solvers!r}: the model is the neural solver's; include "
+                             "neural")
+        results_dir = check_results(default_results_dir() if results is None else results)
+        where = default_out(results_dir, system_obj.name) if out is None else out
+        opts = {**{k: v for k, v in options.items() if v is not None}, "checkpoint": checkpoint}
+        if reference is not None:
+            opts["reference"] = reference
+        request = RunSpec.build(system_obj, names, grid, times, where, options=opts,
+                                use_cache=use_cache, results_dir=results_dir,
+                                overwrite=overwrite, progress=progress)
+        ctx = pipeline.run(request)
+    finally:
+        if ref is not None:
+            foreign_model.release(ref)
+    import json
+
+    import pandas as pd
+
+    folder = Path(ctx.out)
+    return Verification(folder=folder, metrics=pd.read_csv(folder / "metrics.csv"),
+                        manifest=json.loads((folder / "manifest.json").read_text()),
+                        notes=list(ctx.notes), summary=summary(ctx))
