@@ -109,6 +109,9 @@ def _add_run(sub, verify: bool = False) -> None:
     n.add_argument("--seed", type=_seed, default=0,
                    help="seed of the training (0 <= SEED < 2**63). Default: %(default)r")
     n.add_argument("--resume", action="store_true", help="continue an interrupted training run")
+    n.add_argument("--max-point-steps", type=int, default=None, metavar="N",
+                   help="refuse a training whose steps x points exceed this (the estimate "
+                        "comes with the refusal). Default: 1e11")
     if not verify:
         n.add_argument("--checkpoint", type=Path, default=None,
                        help="evaluate this trained model instead of training one: a model.pt, "
@@ -153,6 +156,10 @@ def _add_run(sub, verify: bool = False) -> None:
                    help="estimate the grid reference's own error from a solve on 2/3 of its "
                         "nodes per axis (Richardson, cached); auto: on for grid references. "
                         "Default: %(default)r")
+    e.add_argument("--score-finite-part", action="store_true",
+                   help="score a solver that is NaN or infinite on part of the evaluation set "
+                        "on the rest, labelled partial (default: such a solver is refused, "
+                        "exit 3)")
     e.add_argument("--eval-samples", type=int, default=None, metavar="N",
                    help="score on N seeded uniform states instead of the grid's nodes. "
                         "Default: the nodes, or 200,000 states above 4-D or without a "
@@ -180,10 +187,6 @@ def _add_run(sub, verify: bool = False) -> None:
     r.add_argument("--rollout-epsilon", type=float, default=None, metavar="EPS",
                    help="delta-level recovery: guaranteed violation rate. Default: 1e-3 (ci: 0.05)")
     r.add_argument("--rollout-beta", type=float, default=None, metavar="BETA",
-    e.add_argument("--score-finite-part", action="store_true",
-                   help="score a solver that is NaN or infinite on part of the evaluation set "
-                        "on the rest, labelled partial (default: such a solver is refused, "
-                        "exit 3)")
                    help="delta-level recovery: confidence 1 - BETA. Default: 1e-6 (paper: 1e-16, ci: 1e-4)")
     r.add_argument("--rollout-rounds", type=int, default=None, metavar="R",
                    help="delta-level recovery: most rounds; 0 switches it off. Default: 5 (ci: 2)")
@@ -381,6 +384,8 @@ def request_from_args(args):
         "rollout_rounds": args.rollout_rounds, "rollout_seed": args.rollout_seed,
         "reference": args.reference, "reference_grid": args.reference_grid,
         "eval_samples": args.eval_samples, "reference_check": args.reference_check,
+        "score_finite_part": args.score_finite_part or None,
+        "max_point_steps": args.max_point_steps,
         "delta_method": args.delta_method, "rollout_box": args.rollout_box,
         "filter_margin": args.filter_margin, "verification": args.verification,
         "outliers": args.outliers, "volume_samples": args.volume_samples,
@@ -461,7 +466,6 @@ def _add_check_system(sub) -> None:
     p = sub.add_parser(
         "check-system", help="run the contract checks of every built-in system on a system",
         description="Check a system (a built-in name, FILE.py:CLASS, MODULE:CLASS or an "
-        "score_finite_part": args.score_finite_part or None,
                     "entry point) against the contract every built-in system passes: "
                     "numpy/torch parity, the Hamiltonian against brute force over the input "
                     "boxes, the optimal inputs, the dissipation bounds, the shapes of target "
@@ -498,26 +502,6 @@ def cmd_warmup(args) -> int:
     return 0
 
 
-def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
-    args = parser.parse_args(argv)
-    _configure_logging(args.verbose, args.quiet)
-    from reachbench import commands
-
-    handlers = {"run": cmd_run, "verify": cmd_run, "list": cmd_list, "warmup": cmd_warmup, "sweep": cmd_sweep,
-                "check-system": cmd_check_system, **commands.HANDLERS}
-    try:
-        return handlers[args.command](args)
-    except ReachbenchError as exc:
-        print(f"reachbench: error: {exc}", file=sys.stderr)
-        return exc.exit_code
-    except KeyboardInterrupt:
-        print("reachbench: interrupted", file=sys.stderr)
-        return 130
-
-
-if __name__ == "__main__":  # pragma: no cover
-    sys.exit(main())
 def disk_error(exc: OSError) -> str | None:
     """The one line for an OSError of a disk that refuses writes (``None``: another error).
 
@@ -533,9 +517,29 @@ def disk_error(exc: OSError) -> str | None:
             "choose another --out or --results")
 
 
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    _configure_logging(args.verbose, args.quiet)
+    from reachbench import commands
+
+    handlers = {"run": cmd_run, "verify": cmd_run, "list": cmd_list, "warmup": cmd_warmup, "sweep": cmd_sweep,
+                "check-system": cmd_check_system, **commands.HANDLERS}
+    try:
+        return handlers[args.command](args)
+    except ReachbenchError as exc:
+        print(f"reachbench: error: {exc}", file=sys.stderr)
+        return exc.exit_code
     except OSError as exc:  # a disk that fills or turns read-only mid-run: one line, exit 2
         line = disk_error(exc)
         if line is None:
             raise
         print(f"reachbench: error: {line}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        print("reachbench: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -61,6 +61,8 @@ DEFAULT_OPTIONS: Mapping[str, Any] = MappingProxyType({
     "reference": None, "reference_grid": None, "reference_check": "auto",
     # score a solver with non-finite values on its finite part (reachbench.evaluation.finite)
     "score_finite_part": False,
+    # a training's steps x points limit (reachbench.harness.runners.training_size)
+    "max_point_steps": None,
 })
 DEFAULT_GRID = 101
 DEFAULT_TIMES = 11

@@ -9,12 +9,17 @@ some failed (each is recorded with its error; a rerun retries them).
 from __future__ import annotations
 
 import argparse
+import contextlib
 import datetime as _dt
 from pathlib import Path
 
 from reachbench.core.errors import UsageError
 
 SWEEP_KIND = "reachbench-sweep"
+#: ``--max-cells``: a typo in a spec (8 axes of 20 values is 2.6e10 cells) must not hang.
+DEFAULT_MAX_CELLS = 5000
+#: Held (flock) by the sweep writing into a folder: a second one is refused.
+LOCK = ".sweep.lock"
 
 EPILOG = """examples:
   reachbench sweep reports/examples/activation-sweep/activation-sweep.toml
@@ -50,6 +55,9 @@ def add_parser(sub) -> None:
     p.add_argument("--results", default=None,
                    help="results folder holding the cache (default: $REACHBENCH_RESULTS or "
                         "./results)")
+    p.add_argument("--max-cells", type=int, default=DEFAULT_MAX_CELLS, metavar="N",
+                   help="refuse a spec with more cells than this (counted from the lengths of "
+                        "its [parameters], with an estimated time). Default: %(default)r")
     p.add_argument("--dry-run", action="store_true",
                    help="check the spec and list the cells and their state; run nothing")
     p.add_argument("--report-only", action="store_true",
@@ -70,6 +78,8 @@ def check_sweep_out(out: Path, results: Path) -> bool:
     from reachbench.harness.runfolder import check_out, read_manifest
 
     marker = out / "sweep.json"
+    if out.is_dir() and [p.name for p in out.iterdir()] == [LOCK]:
+        return False  # a sweep killed before it wrote sweep.json: new
     if marker.is_file():
         try:
             if json.loads(marker.read_text(encoding="utf-8")).get("kind") == SWEEP_KIND:
@@ -90,9 +100,6 @@ def cmd_sweep(args, command) -> int:
     ``command`` is a :class:`reachbench.sweeps.cells.RunCommand` (the command line's
     ``reachbench run`` parser and builder).
     """
-    import sys
-
-    from reachbench.core.io import write_json
     from reachbench.harness.runfolder import check_results
     from reachbench.harness.store import default_results_dir
     from reachbench.sweeps import cells, engine
@@ -102,9 +109,12 @@ def cmd_sweep(args, command) -> int:
         engine.require_dask()
     workers = engine.check_workers(args.workers, args.scheduler)
     spec = load(args.spec)
+    check_size(spec, args.max_cells, workers)
     results = check_results(default_results_dir() if args.results is None else args.results)
     out = args.out if args.out is not None else results / "sweeps" / spec.name
     resumed = check_sweep_out(out, results)
+    if args.report_only and not resumed:
+        raise UsageError(f"--out {out}: holds no sweep yet; run the sweep first")
     planned = cells.plan(spec, out, results, command)
     if args.dry_run:
         for p in planned:
@@ -112,21 +122,38 @@ def cmd_sweep(args, command) -> int:
         print(f"{len(planned)} cells, {sum(p.finished for p in planned)} finished; "
               f"sweep folder {out}")
         return 0
+    if args.report_only:  # no lock: it reports on a sweep that may still be running
+        return _report_only(spec, planned, out)
+    # before any cell: a folder the sweep cannot write is one line, not every cell failed
+    writable(results / "cache", "--results")
+    writable(out, "--out")
+    with sweep_lock(out):
+        return _run(args, spec, planned, out, resumed, workers)
+
+
+def _report_only(spec, planned, out: Path) -> int:
+    from reachbench.sweeps import engine
+    from reachbench.sweeps.cells import recorded_seconds
     from reachbench.sweeps.report import write_outputs
 
-    if args.report_only:
-        if not resumed:
-            raise UsageError(f"--out {out}: holds no sweep yet; run the sweep first")
-        from reachbench.sweeps.cells import recorded_seconds
+    done = [engine.CellResult(p.cell.name, "skipped" if p.finished else "pending",
+                              recorded_seconds(p.request.out) if p.finished else 0.0,
+                              out=str(p.request.out)) for p in planned]
+    written = write_outputs(out, spec, done)
+    print(written["summary"])
+    print(f"\n{written['finished']} of {len(done)} cells finished; report: "
+          f"{out / 'report.html'}")
+    return 0
 
-        done = [engine.CellResult(p.cell.name, "skipped" if p.finished else "pending",
-                                  recorded_seconds(p.request.out) if p.finished else 0.0,
-                                  out=str(p.request.out)) for p in planned]
-        written = write_outputs(out, spec, done)
-        print(written["summary"])
-        print(f"\n{written['finished']} of {len(done)} cells finished; report: "
-              f"{out / 'report.html'}")
-        return 0
+
+def _run(args, spec, planned, out: Path, resumed: bool, workers) -> int:
+    """The sweep, once the folder is this process's (see :func:`sweep_lock`)."""
+    import sys
+
+    from reachbench.core.io import write_json
+    from reachbench.sweeps import engine
+    from reachbench.sweeps.report import write_outputs
+
     out.mkdir(parents=True, exist_ok=True)
     now = _dt.datetime.now().isoformat(timespec="seconds")
     write_json(out / "sweep.json", {"kind": SWEEP_KIND, "name": spec.name,
@@ -146,3 +173,98 @@ def cmd_sweep(args, command) -> int:
     print(f"report: {out / 'report.html'} (and report.md, sweep.csv, summary.csv)")
     print(f"sweep folder: {out}")
     return 1 if failed else 0
+
+
+def check_size(spec, max_cells: int, workers: int | None) -> int:
+    """Refuse more than ``max_cells`` cells, counted from the axis lengths, with an estimate.
+
+    Raises
+    ------
+    UsageError
+        Over the limit: the count, its factors and, for neural cells, an estimated time
+        (the first value of each axis, :mod:`reachbench.harness.runners.training_size`).
+    """
+    if max_cells < 1:
+        raise UsageError(f"--max-cells {max_cells}: must be a positive integer")
+    n = spec.n_cells
+    if n <= max_cells:
+        return n
+    factors = " x ".join(str(len(v)) for v in spec.parameters.values())
+    raise UsageError(f"{spec.path}: {n:,} cells ({factors}), over --max-cells {max_cells:,}"
+                     f"{_estimate(spec, n, workers)}; sweep fewer values, or raise --max-cells")
+
+
+#: A cell's seconds besides training (the sweep profile's measured 372 s a cell, 337 s of
+#: them training: reachbench.harness.runners.training_size).
+CELL_OVERHEAD_S = 35.0
+
+
+def _estimate(spec, n: int, workers: int | None) -> str:
+    """``"; about ... a cell, ... in all"`` for cells that train; ``""`` otherwise."""
+    from reachbench.harness.runners.neural import training_config
+    from reachbench.harness.runners.training_size import cpu_seconds, duration
+
+    if "neural" not in spec.solvers:
+        return ""
+    given = {**spec.options, **{k: v[0] for k, v in spec.parameters.items()}}
+    names = set(training_config({"profile": "ci"}).to_dict())
+    try:
+        config = training_config({"profile": given.get("profile", "quick"),
+                                  "neural_overrides": {k: str(v) for k, v in given.items()
+                                                       if k in names}}, None)
+    except UsageError:  # a bad value: refused with its own message once the count fits
+        return ""
+    per_cell = cpu_seconds(config) + CELL_OVERHEAD_S
+    share = workers or 1
+    return (f"; about {duration(per_cell)} a cell on one CPU thread, "
+            f"{duration(n * per_cell / share)} in all on {share} worker(s)")
+
+
+def writable(folder: Path, flag: str) -> None:
+    """Create ``folder`` and a file in it, or refuse in one line (read-only, full, a file)."""
+    import os
+    import tempfile
+
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        fd, probe = tempfile.mkstemp(prefix=".write-probe-", dir=folder)
+        os.close(fd)
+        os.unlink(probe)
+    except OSError as exc:
+        raise UsageError(f"{flag} {folder}: cannot be written ({exc.strerror or exc}); a sweep "
+                         "writes its shared solves to the cache and its cells to its folder: "
+                         f"choose a writable {flag}") from None
+
+
+@contextlib.contextmanager
+def sweep_lock(out: Path):
+    """Hold ``out/.sweep.lock`` (an flock, dropped by the kernel if this process dies).
+
+    Raises
+    ------
+    UsageError
+        When another sweep holds it: two sweeps into one folder would run every cell twice.
+    """
+    import fcntl
+    import json
+    import os
+    import platform
+
+    out.mkdir(parents=True, exist_ok=True)
+    fd = os.open(out / LOCK, os.O_RDWR | os.O_CREAT, 0o666)
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            try:
+                owner = json.loads(os.pread(fd, 4096, 0).decode("utf-8") or "{}")
+            except ValueError:
+                owner = {}
+            raise UsageError(f"--out {out}: another sweep (pid {owner.get('pid', '?')} on "
+                             f"{owner.get('host', '?')}) is writing into this folder; wait for "
+                             "it to finish (rerunning then resumes), or choose another --out") from None
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, json.dumps({"host": platform.node(), "pid": os.getpid()}).encode(), 0)
+        yield
+    finally:
+        os.close(fd)  # drops the flock; the file stays (removing it would race a waiter)

@@ -71,6 +71,11 @@ class SweepSpec:
     metrics: tuple[str, ...]
 
     @property
+    def n_cells(self) -> int:
+        """The number of cells, from the axis lengths (nothing is built)."""
+        return math.prod(len(v) for v in self.parameters.values())
+
+    @property
     def replicates(self) -> tuple[str, ...]:
         """The swept parameters the summary averages over."""
         return tuple(p for p in self.parameters if p in REPLICATES)
@@ -170,18 +175,23 @@ def from_dict(data: Mapping[str, Any], path: Path = Path("<spec>")) -> SweepSpec
         raise UsageError(f"{path}: metrics = {metrics!r}: give a list of metric names, "
                          f"e.g. {list(DEFAULT_METRICS[:2])}")
     _check_metrics(path, metrics)
-    name = _string(data.get("name", path.stem), path, "name")
-    if _UNSAFE.sub("", name) != name or len(name) > MAX_NAME:
-        raise UsageError(f"{path}: name = {name!r}: use letters, digits, '.', '+' and '-' "
-                         "only (it names the default --out folder)")
+    if "name" in data:
+        name = _string(data["name"], path, "name")
+        if _UNSAFE.sub("", name) != name or len(name) > MAX_NAME:
+            raise UsageError(f"{path}: name = {name!r}: use letters, digits, '.', '+' and '-' "
+                             "only (it names the default --out folder)")
+    else:  # from the file name, made valid: my_sweep.toml is the sweep "my-sweep"
+        name = _UNSAFE.sub("-", path.stem)[:MAX_NAME] or "sweep"
     spec = SweepSpec(path=path, name=name,
                      description=_string(data.get("description", ""), path, "description"),
                      system=system, solvers=tuple(solvers), options=options,
                      parameters=swept, metrics=tuple(metrics))
-    for cell in spec.cells():
-        if len(cell.name.encode()) > MAX_NAME:
-            raise UsageError(f"{path}: cell {cell.name[:40]!r}... needs a folder name over "
-                             f"{MAX_NAME} bytes; shorten the parameter values")
+    # the longest cell name, from the longest value of each axis: no cell is built here
+    # (a spec of 20 values on 8 axes has 2.6e10 cells)
+    longest = {k: max(v, key=lambda x: len(cell_name({k: x}).encode())) for k, v in swept.items()}
+    if len(cell_name(longest).encode()) > MAX_NAME:
+        raise UsageError(f"{path}: cell {cell_name(longest)[:40]!r}... needs a folder name over "
+                         f"{MAX_NAME} bytes; shorten the parameter values")
     return spec
 
 

@@ -167,3 +167,23 @@ def test_compare_csv_replaces_its_own_table_only_with_overwrite(two_runs, tmp_pa
     assert code == 2 and "--overwrite" in err and table.read_bytes() == first
     assert _run(capsys, *args, "--overwrite")[0] == 0
     assert pd.read_csv(table).columns.tolist()[:2] == ["solver", "metric"]
+
+
+def test_a_training_of_months_is_refused_before_it_starts(tmp_path, capsys):
+    # at 0851ba0 such a training started (prior_steps=1e9: an ETA of 114,418 minutes)
+    out = tmp_path / "run"
+    code, _, err = _run(capsys, "run", "air3d", "--solvers", "neural", "--profile", "ci",
+                        "--neural-set", "steps=1000000000", "--out", str(out),
+                        "--results", str(tmp_path / "r"))
+    assert code == 2 and len(err.strip().splitlines()) == 1, err
+    assert "point-steps" in err and "--max-point-steps" in err and "on one CPU thread" in err
+    assert not out.exists()
+
+
+def test_the_training_size_limit_is_a_flag(tmp_path, capsys):
+    args = ["run", "air3d", "--solvers", "neural", "--profile", "ci", "--out",
+            str(tmp_path / "run"), "--results", str(tmp_path / "r")]
+    code, _, err = _run(capsys, *args, "--max-point-steps", "1000")
+    assert code == 2 and "over the limit of 1e+03" in err, err
+    code, _, err = _run(capsys, *args, "--max-point-steps", "0")
+    assert code == 2 and "--max-point-steps 0: must be a positive integer" in err, err

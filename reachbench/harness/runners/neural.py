@@ -26,6 +26,8 @@ from typing import Any
 from reachbench.core.errors import UsageError
 from reachbench.core.seeds import check_seed
 from reachbench.core.hashing import digest, source_hash, system_source_hash
+from reachbench.harness.runners.training_size import check_training_size
+from reachbench.harness.runners import foreign_model
 
 log = logging.getLogger(__name__)
 
@@ -113,6 +115,8 @@ def validate_options(request) -> None:
                          "with --no-cache (drop one of them)")
     if config.prior_steps and checkpoint is None:
         _check_prior(request, config)
+    if checkpoint is None:  # steps x points against --max-point-steps, with an estimate
+        check_training_size(config, opts)
     if checkpoint is None:
         if _on_grid(request):
             check_grid_memory(request.grid, len(request.evaluation_times()), config.width)
@@ -171,6 +175,8 @@ def _load_checkpoint(request):
     from neural import load_deepreach, load_native
 
     opts = request.options
+    if foreign_model.is_memory(opts["checkpoint"]):  # a model handed to reachbench.verify
+        return foreign_model.load(opts["checkpoint"], request.system, _problem(request))
     path = Path(opts["checkpoint"])
     if _run_folder(opts) is not None:
         return _load_run_folder(request).model
@@ -372,9 +378,10 @@ def run(ctx) -> None:
         info: dict[str, Any] = {"checkpoint": opts["checkpoint"], "checkpoint_format": fmt}
         if opts.get("checkpoint_epoch") is not None:
             info["checkpoint_epoch"] = int(opts["checkpoint_epoch"])
-        save_model(folder, model, model_config(model, **info))
-        ctx.note(f"neural: evaluating {fmt} checkpoint {opts['checkpoint']} "
-                 f"({model.spec.depth}x{model.spec.width} {model.spec.form})")
+        if not foreign_model.record(ctx, folder, model):  # in-memory models describe themselves
+            save_model(folder, model, model_config(model, **info))
+            ctx.note(f"neural: evaluating {fmt} checkpoint {opts['checkpoint']} "
+                     f"({model.spec.depth}x{model.spec.width} {model.spec.form})")
         from neural.boundary_check import GROSS, boundary_check
 
         check = boundary_check(model)  # validate_options refused a gross error already
