@@ -510,6 +510,10 @@ def disk_error(exc: OSError) -> str | None:
     """
     import errno
 
+    if exc.errno == errno.ENAMETOOLONG:  # a path given on the command line, before any work
+        name = str(exc.filename or "")
+        shown = name if len(name) <= 60 else f"{name[:40]}...{name[-12:]} ({len(name)} chars)"
+        return f"{shown}: file name too long; choose a shorter path"
     if exc.errno not in (errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EACCES, errno.EPERM):
         return None
     where = f" {exc.filename}" if exc.filename else ""

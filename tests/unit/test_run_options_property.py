@@ -88,8 +88,13 @@ OPTIONS = {
     "--eval-samples": _small("100", "1000") | st.just(str(10**12)),
     "--reference-check": st.sampled_from(["auto", "on", "off", "always"]),
     "--delta-method": st.sampled_from(["rounds", "one-pass", "conformal"]),
+    "--verification": st.sampled_from(["icra2023", "l4dc2024", "l4dc", ""]),
+    "--outliers": _small("0", "3"),
+    "--volume-samples": _small("1000", "100") | st.just(str(10**12)),
+    "--mass-samples": _small("100", "1000") | st.just(str(10**12)),
+    "--max-point-steps": _small("1000", str(10**11)),
 }
-FLAGS = ("--no-cache", "--resume", "--overwrite")
+FLAGS = ("--no-cache", "--resume", "--overwrite", "--score-finite-part")
 #: Options the stand-in stages do not read: hostile values here are the parser's business.
 ALWAYS = ["--profile", "ci", "--grid", "7", "--times", "3", "--accuracy", "low"]
 
