@@ -194,6 +194,14 @@ def check_file_hash(path: str | os.PathLike, expected: str | None, where: str) -
                           f"{CONFIG} (damaged or replaced)")
 
 
+def not_a_file(path: Path, where: str) -> str:
+    """The one line for a ``--checkpoint`` that is not a file: missing, or a folder."""
+    if path.is_dir():
+        return (f"{where}: is a folder, and not a DeepReach run folder (no orig_opt.pickle); "
+                "give a checkpoint file (a model.pt, a .pth) or a run folder")
+    return f"{where}: no such file"
+
+
 def read_state_dict(path: str | os.PathLike, where: str | None = None) -> dict[str, torch.Tensor]:
     """A state dict from ``path``, or a one-line :class:`UsageError` saying why not.
 
@@ -204,7 +212,7 @@ def read_state_dict(path: str | os.PathLike, where: str | None = None) -> dict[s
     path = Path(path)
     where = where or f"--checkpoint {path}"
     if not path.is_file():
-        raise UsageError(f"{where}: no such file")
+        raise UsageError(not_a_file(path, where))
     try:
         data = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:  # a foreign pickle, a truncated file, not a torch file at all

@@ -48,7 +48,9 @@ def load_native(path: str | os.PathLike, system=None, problem: str | None = None
     path = Path(path)
     where = where or f"--checkpoint {path}"
     if not path.is_file():
-        raise UsageError(f"{where}: no such file")
+        from .checkpoint import not_a_file
+
+        raise UsageError(not_a_file(path, where))
     cfg = _read_native_config(path, where)
     if verified:
         check_config_hash(cfg, where)

@@ -124,6 +124,7 @@ def test_projection_defaults_to_on_for_models_trained_here(options, expected):
     (["--neural-set", "lr=fast"], "lr takes a float"),
     (["--device", "tpu"], "--device 'tpu'"),
     (["--checkpoint", "nowhere.pt"], "no such file"),
+    (["--checkpoint", "/tmp"], "is a folder, and not a DeepReach run folder"),  # issue 20
     (["--checkpoint", "nowhere.pt", "--resume"], "cannot be combined"),
     (["--problem", "brat"], "has no obstacle"),
 ])
