@@ -220,6 +220,7 @@ def _setup(manifest, ev) -> list[Any]:
         kind = "trained model" if record.get("trained") else "deterministic solver"
         params = ", ".join(f"{k} {v}" for k, v in (record.get("parameters") or {}).items())
         rows.append([name, f"{kind}: {params}"])
+    rows += _deepreach_run(manifest.get("deepreach_run"))
     if settings:
         rows.append(["rollouts", f"{settings.get('sampling')} sampling, Euler dt "
                                  f"{settings.get('dt')}, disturbance {settings.get('disturbance')},"
@@ -230,6 +231,18 @@ def _setup(manifest, ev) -> list[Any]:
     if timings:
         rows.append(["wall time", ", ".join(f"{k} {float(v):.1f} s" for k, v in timings.items())])
     return [Heading("Setup"), Table(["", ""], rows)]
+
+
+def _deepreach_run(run) -> list[list[str]]:
+    """Setup rows of a DeepReach run folder: where, which class, the training options."""
+    if not run:
+        return []
+    norm = run.get("normalisation") or {}
+    options = run.get("training_options") or {}
+    return [["DeepReach run folder", f"{run.get('run_folder')} ({run.get('checkpoint_file')})"],
+            ["dynamics class", f"{run.get('dynamics_class')} -> {run.get('system')}; "
+                               + ", ".join(f"{k} {v}" for k, v in norm.items())],
+            ["training options", ", ".join(f"{k} = {options[k]}" for k in sorted(options))]]
 
 
 REFERENCE_ERROR = ("reference_value_rms", "reference_band_rms", "reference_band_max",
