@@ -75,6 +75,25 @@ def value_and_input_grad(net, e: torch.Tensor):
 
 
 @torch.no_grad()
+def forward_value(net, e: torch.Tensor) -> torch.Tensor:
+    """``y`` (N,) alone, in place: the same operations as ``net(e)`` in the same order
+    (``addmm``, the scale by ``omega``, the sine), so the same numbers, with one
+    (N, width) temporary per layer instead of three."""
+    omega = net.act.omega0
+    a = e
+    for layer in net.linears[:-1]:
+        a = torch.addmm(layer.bias, a, layer.weight.t()).mul_(omega).sin_()
+    out = net.linears[-1]
+    return torch.addmm(out.bias, a, out.weight.t()).squeeze(-1)
+
+
+def value(model: ValueModel, x: torch.Tensor, tau: torch.Tensor) -> torch.Tensor:
+    """Inference: ``V`` at states ``x`` (N, n) and times-to-go ``tau`` (N,), as ``model(x, tau)``."""
+    with torch.no_grad():
+        return model.head(x, tau, forward_value(model.net, model.encoding(x, tau)))
+
+
+@torch.no_grad()
 def forward_with_input_grad(net, e: torch.Tensor, keep: bool = False):
     """``y`` (N,), ``g_0 = dy/de`` (N, F) and, with ``keep``, the cache for :func:`backward`."""
     omega = net.act.omega0

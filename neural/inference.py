@@ -22,7 +22,13 @@ from .forms import ValueModel, value_and_derivatives
 from .device import keep_freed_memory, torch_threads
 
 OUTSIDE = ("nan", "clamp", "extrapolate")
-BATCH = 65536  #: points per forward pass by default
+BATCH = 65536  #: states per value() call of on_grid (and the bound of on_grid_bytes)
+#: Points per pass of a gradient query (a rollout step) and of a value query: small
+#: enough that a layer's (batch, width) activations stay in cache (a 3 x 512 net: 22 us
+#: of CPU per state for V at 4,096 against 35 us at 65,536; the gradient is flat from
+#: 1,024 to 8,192); measured in benchmarks/bench_rollout_step.py.
+GRAD_BATCH = 4096
+VALUE_BATCH = 4096
 
 
 class NeuralValue:
@@ -33,7 +39,9 @@ class NeuralValue:
     model : ValueModel
         The trained model (kept on its device; put in eval mode).
     batch_size : int
-        Points per forward pass (bounds the memory of gradient queries).
+        Points per forward pass of a value query.
+    grad_batch : int
+        Points per pass of a gradient query (:meth:`derivatives`; bounds its memory).
     threads : int, optional
         Intra-op CPU threads for each query (``None``: torch's setting). Small
         queries, as a rollout makes every time step, run best on one thread.
@@ -59,14 +67,16 @@ class NeuralValue:
     ``"extrapolate"`` (evaluate the network anyway).
     """
 
-    def __init__(self, model: ValueModel, batch_size: int = BATCH,
-                 threads: int | None = None, project: bool = True) -> None:
+    def __init__(self, model: ValueModel, batch_size: int = VALUE_BATCH,
+                 threads: int | None = None, project: bool = True,
+                 grad_batch: int = GRAD_BATCH) -> None:
         self.model = model.eval()
         self.threads = threads
         self.project = bool(project) and model.problem in ("brt", "brat")
         keep_freed_memory()  # rollouts query small batches hundreds of times
         self.system = model.system
         self.batch_size = int(batch_size)
+        self.grad_batch = int(grad_batch)
         self._fused = fused.supports(model)
         param = next(model.parameters())
         self.device, self.dtype = param.device, param.dtype
@@ -97,10 +107,11 @@ class NeuralValue:
                 bad[:] = False
         return flat, taus, lead, bad
 
-    def _chunks(self, flat, taus):
-        for s in range(0, flat.shape[0], self.batch_size):
-            xb = torch.tensor(flat[s:s + self.batch_size], dtype=self.dtype, device=self.device)
-            tb = torch.tensor(taus[s:s + self.batch_size], dtype=self.dtype, device=self.device)
+    def _chunks(self, flat, taus, size: int | None = None):
+        size = int(size or self.batch_size)
+        for s in range(0, flat.shape[0], size):
+            xb = torch.tensor(flat[s:s + size], dtype=self.dtype, device=self.device)
+            tb = torch.tensor(taus[s:s + size], dtype=self.dtype, device=self.device)
             yield s, xb, tb
 
     def _projected(self, xb: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
@@ -118,7 +129,7 @@ class NeuralValue:
         out = np.empty(flat.shape[0])
         with torch.no_grad(), torch_threads(self.threads):
             for s, xb, tb in self._chunks(flat, taus):
-                vb = self.model(xb, tb)
+                vb = fused.value(self.model, xb, tb) if self._fused else self.model(xb, tb)
                 if self.project:
                     vb = self._projected(xb, vb)
                 out[s:s + xb.shape[0]] = vb.double().cpu().numpy()
@@ -134,7 +145,7 @@ class NeuralValue:
         n = self.system.state_dim
         v, dt, dx = np.empty(flat.shape[0]), np.empty(flat.shape[0]), np.empty((flat.shape[0], n))
         with torch.enable_grad(), torch_threads(self.threads):
-            for s, xb, tb in self._chunks(flat, taus):
+            for s, xb, tb in self._chunks(flat, taus, self.grad_batch):
                 if self._fused:  # closed-form network derivatives: no autograd graph of the net
                     vb, tb_, xb_ = fused.value_and_derivatives(self.model, xb, tb)
                 else:

@@ -218,8 +218,9 @@ def simulate(system, x0: np.ndarray, controller: Any, disturbance: Any, *, horiz
         Anything with ``gradient(x, tau) -> (N, n)``: the control comes from the
         controller's gradient, the disturbance from the disturbance field's. The
         same object for both is evaluated once per step (when its box is the
-        domain). The field's grid box (else the system's domain) is where its
-        worst case is trusted.
+        domain); a system without a disturbance never asks the disturbance field.
+        The field's grid box (else the system's domain) is where its worst case is
+        trusted.
     horizon : float
         ``T``; V is queried at time-to-go ``T - k dt``.
     dt : float
@@ -328,7 +329,9 @@ def _simulate_chunk(system, x, controller, disturbance, rules, early_stop, horiz
         tau = horizon - k * dt
         query = clamp_to_domain(system, x)
         p_u = controller.gradient(query, tau)
-        if disturbance is controller and rules.same_box:
+        if not rules.adversary:  # no disturbance: its (empty) input needs no field's gradient
+            p_d = p_u
+        elif disturbance is controller and rules.same_box:
             p_d = p_u
         elif isinstance(disturbance, NestedGradient) and \
                 disturbance.inner.vf is getattr(controller, "vf", None):
