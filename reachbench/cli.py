@@ -212,6 +212,12 @@ def _add_run(sub, verify: bool = False) -> None:
     r.add_argument("--rollout-seed", type=_seed, default=None,
                    help="seed of the rollout sampling (0 <= SEED < 2**63), independent of "
                         "--seed. Default: 0")
+    r.add_argument("--scheduler", default=None, metavar="ADDRESS", dest="rollout_scheduler",
+                   help="split the rollouts over an existing dask cluster's workers (same "
+                        "states, seeds and verdict; needs reachbench[sweeps])")
+    r.add_argument("--rollout-workers", type=int, default=None, metavar="N",
+                   help="split the rollouts over N local dask worker processes (like "
+                        "`reachbench sweep --workers`). Default: this process alone")
 
 
 def _seed(text: str) -> int:
@@ -390,6 +396,7 @@ def request_from_args(args):
         "filter_margin": args.filter_margin, "verification": args.verification,
         "outliers": args.outliers, "volume_samples": args.volume_samples,
         "mass_samples": args.mass_samples,
+        "rollout_scheduler": args.rollout_scheduler, "rollout_workers": args.rollout_workers,
     }
     # a flag left out takes RunSpec's default (DEFAULT_OPTIONS, the one place they live)
     options = {k: v for k, v in options.items() if v is not None}

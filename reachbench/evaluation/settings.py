@@ -288,7 +288,10 @@ def _preset(name: str, options: Mapping[str, Any]) -> dict[str, Any]:
 
 def validate_options(request) -> None:
     """Reject bad evaluation options before any solver runs (for ``cmd_run``)."""
+    from reachbench.evaluation.distributed import check_options
+
     settings = EvaluationSettings.from_options(request.options)
+    check_options(request.options)  # --scheduler / --rollout-workers
     system = request.system
     margin = request.options.get("filter_margin")
     if margin is not None and margin != 0.1 and not hasattr(system, "nominal_control"):

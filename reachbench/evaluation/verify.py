@@ -37,9 +37,22 @@ def verify_solver(ctx, name: str, disturbance: str, settings: EvaluationSettings
                   horizon: float) -> dict[str, Any]:
     """Roll out ``name``'s controller; add failure, conservatism and delta-level metrics.
 
-    The problem type is the run's ``problem`` option (default the system's).
+    The problem type is the run's ``problem`` option (default the system's). With
+    ``--scheduler`` or ``--rollout-workers`` the rollouts are split over dask workers
+    (:mod:`reachbench.evaluation.distributed`): the same outcomes and verdict.
     Returns the summary stored in the manifest (``evaluation.rollouts``).
     """
+    from reachbench.evaluation.distributed import pool_from_options
+
+    pool = pool_from_options(ctx.request.options)
+    try:
+        return _verify(ctx, name, disturbance, settings, horizon, pool)
+    finally:
+        if pool is not None:
+            pool.close()
+
+
+def _verify(ctx, name, disturbance, settings, horizon, pool) -> dict[str, Any]:
     from reachbench.evaluation.outcomes import problem_sense
     from reachbench.evaluation.rollouts import (marked, sample_marked, sample_uniform, simulate,
                                                 step_count)
@@ -72,6 +85,10 @@ def verify_solver(ctx, name: str, disturbance: str, settings: EvaluationSettings
         x0, v0 = drawn[keep], v_all[keep]
 
     def run(states, record=(), early_stop=True):
+        if pool is not None and not len(record):  # a few recorded examples stay here
+            return pool.simulate(system, states, steer, field, horizon=horizon, dt=settings.dt,
+                                 problem=problem, early_stop=early_stop,
+                                 progress=ctx.request.progress)
         return simulate(system, states, steer, field, horizon=horizon, dt=settings.dt,
                         record=record, progress=ctx.request.progress, problem=problem,
                         early_stop=early_stop)

@@ -52,6 +52,9 @@ DEFAULT_OPTIONS: Mapping[str, Any] = MappingProxyType({
     # a rollout's disturbance field covers this many times the domain's width, so that
     # trajectories leaving the domain stay verified (reachbench.harness.runners.grid)
     "rollout_box": 2.0,
+    # the rollouts split over dask workers (reachbench.evaluation.distributed): an existing
+    # scheduler's address, or local worker processes; neither: in the run's own process
+    "rollout_scheduler": None, "rollout_workers": None,
     # the least-restrictive safety filter of systems with a nominal controller
     # (reachbench.evaluation.safety_filter): override the nominal input once V > -margin
     "filter_margin": 0.1,

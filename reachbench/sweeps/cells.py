@@ -40,7 +40,8 @@ SHARED_SOLVERS = ("grid", "hj")
 CELL_ONLY = ("profile", "device", "seed", "resume", "checkpoint", "checkpoint_format",
              "projection", "neural_overrides", "rollout_seed", "rollout_record",
              "rollout_epsilon", "rollout_beta", "rollout_rounds", "delta_method", "band_width",
-             "eval_times", "eval_samples", "threads", "score_finite_part", "max_point_steps")
+             "eval_times", "eval_samples", "threads", "score_finite_part", "max_point_steps",
+             "rollout_scheduler", "rollout_workers")
 
 
 @dataclass(frozen=True)

@@ -93,6 +93,9 @@ OPTIONS = {
     "--volume-samples": _small("1000", "100") | st.just(str(10**12)),
     "--mass-samples": _small("100", "1000") | st.just(str(10**12)),
     "--max-point-steps": _small("1000", str(10**11)),
+    # addresses that fail at once (a closed port waits for the connect timeout)
+    "--scheduler": st.sampled_from(["", "nonsense", "tcp://127.0.0.1", "é"]),
+    "--rollout-workers": _small("1", "2") | st.just("100000"),
 }
 FLAGS = ("--no-cache", "--resume", "--overwrite", "--score-finite-part")
 #: Options the stand-in stages do not read: hostile values here are the parser's business.

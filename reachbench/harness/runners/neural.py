@@ -455,3 +455,39 @@ def _summary(model, info: dict[str, Any]) -> dict[str, Any]:
             "checkpoint", "checkpoint_format", "seed")
     return {"spec": model.spec.to_dict(), "problem": model.problem,
             **{k: info[k] for k in keep if k in info}}
+
+
+# -- a network as plain data, for rollouts on other workers (reachbench.evaluation.shipping) ---
+def plain_network(nv) -> dict[str, Any] | None:
+    """A :class:`neural.NeuralValue` of a reachbench model as its spec, problem and weights
+    (numpy arrays), with its query settings; ``None`` for anything else (a model handed
+    over in Python)."""
+    from neural.forms import ValueModel
+    from neural.inference import NeuralValue
+
+    if type(nv) is not NeuralValue or type(nv.model) is not ValueModel:
+        return None
+    model = nv.model
+    spec = {k: list(v) if isinstance(v, tuple) else v for k, v in model.spec.to_dict().items()}
+    node = {"problem": model.problem, "spec": spec, "dtype": str(nv.dtype).removeprefix("torch."),
+            "state": {k: v.detach().cpu().numpy().copy() for k, v in model.state_dict().items()},
+            "threads": nv.threads, "project": bool(nv.project), "batch_size": int(nv.batch_size)}
+    if hasattr(nv, "grad_batch"):
+        node["grad_batch"] = int(nv.grad_batch)
+    return node
+
+
+def network_from_plain(node: dict[str, Any], system):
+    """The :class:`neural.NeuralValue` of :func:`plain_network`'s ``node``, on the CPU."""
+    import numpy as np
+    import torch
+
+    from neural.forms import ModelSpec, ValueModel
+    from neural.inference import NeuralValue
+
+    model = ValueModel(system, node["problem"], ModelSpec(**node["spec"]))
+    model = model.to(getattr(torch, node["dtype"]))
+    model.load_state_dict({k: torch.from_numpy(np.array(v)) for k, v in node["state"].items()})
+    extra = {"grad_batch": node["grad_batch"]} if "grad_batch" in node else {}
+    return NeuralValue(model, batch_size=node["batch_size"], threads=node["threads"],
+                       project=node["project"], **extra)
