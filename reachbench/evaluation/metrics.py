@@ -188,6 +188,12 @@ METRICS: Mapping[str, MetricInfo] = {
     "reference_volume_uncertainty_pct": MetricInfo(
         "%", "lower", "volume whose sign the reference cannot certify (|V| <= its error)"),
     "reference_order": MetricInfo("", "info", "convergence order used for the estimate"),
+    "reference_zero_level_rms": MetricInfo(
+        "", "lower", "estimated RMS error of the reference at points of its zero level"),
+    "reference_zero_level_max": MetricInfo(
+        "", "lower", "estimated largest error of the reference at points of its zero level"),
+    "reference_zero_level_order": MetricInfo(
+        "", "info", "convergence order used for the zero-level estimate"),
     # against a bound reference (evaluation.bound_scoring)
     "bound_certain_error_pct": MetricInfo(
         "%", "lower", "states a bound proves the solver wrong on (beyond its error bar)"),

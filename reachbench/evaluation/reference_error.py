@@ -26,6 +26,12 @@ Richardson estimate of the fine solution's error, ``e_f = F_s |V_f - V_c| / (r**
   has ``|V_f| <= |V_f - V|``, so while ``e_f`` bounds the error this bounds the BRT
   error (false-safe plus false-unsafe). The net volume change scaled by Richardson
   would not: opposite errors cancel in it (on Air3D: a quarter to a half of the truth).
+* Zero level (``zero_level_rms`` / ``_max``): the same Richardson estimate at points
+  of the fine solution's zero level, where verdicts are made, with its own order rule
+  (:func:`~reachbench.evaluation.zero_level.zero_level_error`: the observed order
+  where reliable, else 0.5). The band averages above are dominated by the smooth
+  parts; against the analytic Air3D barrier (101^3 WENO5) the band RMS was 0.74x the
+  truth, the zero-level RMS is 2.3x (``benchmarks/bench_zero_level.py``).
 """
 
 from __future__ import annotations
@@ -38,6 +44,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from reachbench.core.grid import Grid
+from reachbench.evaluation.zero_level import _observed_order, _stencil, zero_level_error
 
 #: Range of the observed order that is used (see the module docstring).
 ORDER_RANGE = (0.5, 1.0)
@@ -82,6 +89,18 @@ class ReferenceUncertainty:
         Coarse solutions used (1 or 2).
     local_error, grid : numpy.ndarray, Grid
         ``e_f`` on the first coarse grid's nodes, and that grid.
+    zero_level_rms, zero_level_max : float
+        Surface RMS and largest estimated error at the fine solution's zero level
+        (``nan`` without one), see :func:`zero_level_error`.
+    zero_level_points : int
+        Crossings the zero level was sampled at.
+    zero_level_order : float
+        Order of the zero-level estimates.
+    zero_level_observed, zero_level_correlation : float
+        Order observed on three levels at the zero level and the correlation of the two
+        level differences there (``nan`` with one coarse level).
+    zero_level_method : str
+        How the zero-level estimate was made, in words.
     """
 
     tau: float
@@ -104,6 +123,13 @@ class ReferenceUncertainty:
     levels: int
     local_error: np.ndarray
     grid: Grid
+    zero_level_rms: float = math.nan
+    zero_level_max: float = math.nan
+    zero_level_points: int = 0
+    zero_level_order: float = math.nan
+    zero_level_observed: float = math.nan
+    zero_level_correlation: float = math.nan
+    zero_level_method: str = "not estimated"
 
     def metrics(self) -> dict[str, tuple[float, str]]:
         """``{metric name: (value, unit)}`` of the reference, for metric rows."""
@@ -114,6 +140,9 @@ class ReferenceUncertainty:
             "reference_band_max": (self.band_max, ""),
             "reference_volume_uncertainty_pct": (self.volume_uncertainty_pct, "%"),
             "reference_order": (self.order, ""),
+            "reference_zero_level_rms": (self.zero_level_rms, ""),
+            "reference_zero_level_max": (self.zero_level_max, ""),
+            "reference_zero_level_order": (self.zero_level_order, ""),
         }
 
 
@@ -179,6 +208,8 @@ def estimate_reference_error(fine, coarse: Sequence, *, tau: float | None = None
     peak = safety * diff / (r**MAX_ORDER - 1.0)
     band = np.abs(fine_at_c1) <= band_width
     at_fine = _resample(local, coarse[0].grid, fine.grid.axes, 2)  # linear: no overshoot
+    zero = zero_level_error(values[0], fine.grid, values[1:], [vf.grid for vf in coarse],
+                            ratios, safety)
     return ReferenceUncertainty(
         tau=tau, value_rms=_rms(local), value_mae=float(local.mean()),
         value_max=float(peak.max()), band_width=float(band_width), band_rms=_rms(local[band]),
@@ -187,7 +218,11 @@ def estimate_reference_error(fine, coarse: Sequence, *, tau: float | None = None
         band_points=int(band.sum()), brt_volume_pct=100.0 * float(np.mean(values[0] <= 0)),
         volume_uncertainty_pct=100.0 * float(np.mean(np.abs(values[0]) <= at_fine)),
         order=p, max_order=MAX_ORDER, observed_order=observed, ratio=r, safety=float(safety),
-        method=method, levels=len(coarse), local_error=local, grid=coarse[0].grid)
+        method=f"{method}; zero level: {zero.method}", levels=len(coarse), local_error=local,
+        grid=coarse[0].grid, zero_level_rms=zero.rms, zero_level_max=zero.max,
+        zero_level_points=zero.points, zero_level_order=zero.order,
+        zero_level_observed=zero.observed, zero_level_correlation=zero.correlation,
+        zero_level_method=zero.method)
 
 
 # -- flags ------------------------------------------------------------------------------------
@@ -278,33 +313,6 @@ def _ratio(fine: Grid, coarse: Grid) -> float:
         raise ValueError(f"coarse grid {coarse.shape} is not coarser than {fine.shape} on every "
                          f"axis; its error would not show in the difference")
     return float(min(ratios))
-
-
-def _observed_order(d1: float, d2: float, r1: float, r2: float) -> float:
-    """``p`` with ``d2 / d1 = (r2**p - r1**p) / (r1**p - 1)``, by bisection on [1e-3, 20]."""
-    if d1 == 0.0:
-        return float("nan")
-    q, lo, hi = d2 / d1, 1e-3, 20.0
-    for _ in range(100):  # the right-hand side increases with p
-        mid = 0.5 * (lo + hi)
-        lo, hi = (mid, hi) if (r2**mid - r1**mid) / (r1**mid - 1.0) < q else (lo, mid)
-    return 0.5 * (lo + hi)
-
-
-def _stencil(n: int, lo: float, h: float, periodic: bool, targets: np.ndarray, width: int):
-    """Node indices and Lagrange weights of ``width`` nodes around each target, on one axis."""
-    width = min(width, n)
-    t = (targets - lo) / h
-    start = np.floor(t).astype(int) - (width // 2 - 1)
-    if not periodic:  # one-sided at the edges: never read beyond the domain
-        start = np.clip(start, 0, n - width)
-    j = np.arange(width)
-    nodes = start[:, None] + j  # unwrapped, so that positions are consecutive
-    weights = np.ones(nodes.shape)
-    for k in range(width):  # w_j = prod_{k != j} (t - x_k) / (x_j - x_k), x_j - x_k = j - k
-        others = j != k
-        weights[:, others] *= (t - nodes[:, k])[:, None] / (j[others] - k)
-    return (nodes % n if periodic else nodes), weights
 
 
 def _resample(values: np.ndarray, grid: Grid, axes: Sequence[np.ndarray], width: int) -> np.ndarray:

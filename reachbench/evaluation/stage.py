@@ -209,8 +209,9 @@ def _reference_error(ctx, reference: str, times, estimates) -> list[dict[str, An
         flags += [asdict(f) for f in below_resolution(ctx.rows, est)]
     final = max(times)
     ctx.note(f"reference {reference}'s own error at tau={final:g}: RMS {est.value_rms:.2g}, "
-             f"band RMS {est.band_rms:.2g}, BRT volume uncertainty "
-             f"{est.volume_uncertainty_pct:.2g} %")
+             f"band RMS {est.band_rms:.2g}, zero level RMS {est.zero_level_rms:.2g} (max "
+             f"{est.zero_level_max:.2g}, order {est.zero_level_order:.2g}), BRT volume "
+             f"uncertainty {est.volume_uncertainty_pct:.2g} %")
     for f in flags:
         if f["tau"] == final:
             ctx.note(f"below the reference's resolution: {f['solver']} {f['metric']} "

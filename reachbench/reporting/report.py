@@ -246,7 +246,9 @@ def _deepreach_run(run) -> list[list[str]]:
 
 
 REFERENCE_ERROR = ("reference_value_rms", "reference_band_rms", "reference_band_max",
-                   "reference_volume_uncertainty_pct", "reference_order")
+                   "reference_zero_level_rms", "reference_zero_level_max",
+                   "reference_volume_uncertainty_pct", "reference_order",
+                   "reference_zero_level_order")
 
 
 def _reference_error(lookup, ref, taus, flags) -> list[Any]:
@@ -257,9 +259,11 @@ def _reference_error(lookup, ref, taus, flags) -> list[Any]:
         return [Paragraph(f"The {ref} reference's own error was not estimated "
                           "(`--reference-check on` for a grid reference).")]
     out = [Heading(f"The {ref} reference's own error"),
-           Paragraph("Estimated from a second solve on about 2/3 of the nodes per axis "
-                     "(Richardson, order at most 1, safety factor 1.5): an error bar on the "
-                     "reference, not on the coarse solve."),
+           Paragraph("Estimated from solves on about 2/3 and 4/9 of the nodes per axis "
+                     "(Richardson, safety factor 1.5; the zero-level rows at interpolated "
+                     "points of the reference's zero level, with the observed order where "
+                     "reliable, else 0.5; the metric details say which): an error bar on "
+                     "the reference, not on the coarse solves."),
            Table(["metric"] + [f"@ tau={t}" for t in taus], rows)]
     if flags:
         out.append(Paragraph("**Below the reference's resolution** (the reference cannot tell "

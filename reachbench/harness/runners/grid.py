@@ -139,11 +139,16 @@ def check_reference(ctx: RunContext, name: str, spec) -> None:
     problem = spec.options.get("problem") or spec.system.default_problem
     started = time.perf_counter()
     hits: list[bool] = []
+    # a second, coarser level where it is coarser on every axis: the observed order
+    # (about (2/3)**4 + (4/9)**4 = 0.24 of a 3-D solve's work with the CFL time step)
+    levels = 2 if all(c2 < c1 for c2, c1 in zip(coarse_shape(spec.grid, 2),
+                                                 coarse_shape(spec.grid))) else 1
     ctx.reference_checks[name] = coarse_solutions(
-        ctx.store, spec.system, spec.grid, spec.times, settings, problem,
+        ctx.store, spec.system, spec.grid, spec.times, settings, problem, levels=levels,
         use_cache=spec.use_cache, progress=spec.progress, hits=hits)
-    shape = "x".join(map(str, ctx.reference_checks[name][0].grid.shape))
-    how = "its coarser solve on {} reused from the cache" if all(hits) else "solved again on {}"
+    shape = " and ".join("x".join(map(str, vf.grid.shape)) for vf in ctx.reference_checks[name])
+    how = ("its coarser solves on {} reused from the cache" if all(hits)
+           else "solved again on {}")
     ctx.note(f"reference check: {name} {how.format(shape)} "
              f"({time.perf_counter() - started:.1f} s) for its own error bar")
 
