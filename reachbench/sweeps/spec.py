@@ -186,6 +186,17 @@ def from_dict(data: Mapping[str, Any], path: Path = Path("<spec>")) -> SweepSpec
                      description=_string(data.get("description", ""), path, "description"),
                      system=system, solvers=tuple(solvers), options=options,
                      parameters=swept, metrics=tuple(metrics))
+    # two cells share a folder only if two values of one axis do: a fragment never holds
+    # the "_" that joins them, so checking each axis is checking every cell, unbuilt
+    for key, values in swept.items():
+        seen: dict[str, Any] = {}
+        for v in values:
+            frag = cell_name({key: v})
+            if frag in seen:
+                raise UsageError(f"{path}: cells with {key} = {seen[frag]!r} and {key} = {v!r} "
+                                 f"would share the folder {frag!r}...; make the values differ in "
+                                 "letters or digits")
+            seen[frag] = v
     # the longest cell name, from the longest value of each axis: no cell is built here
     # (a spec of 20 values on 8 axes has 2.6e10 cells)
     longest = {k: max(v, key=lambda x: len(cell_name({k: x}).encode())) for k, v in swept.items()}
