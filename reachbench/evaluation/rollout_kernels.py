@@ -1,4 +1,4 @@
-"""numba kernel for rollouts: the gradient of a grid value function between two saved times.
+"""numba kernels for rollouts: a grid value function's gradient (and value) between two saved times.
 
 The rollout loop queries ``grad V(x, tau)`` once per Euler step at every state.
 :meth:`reachbench.core.value.ValueFunction.gradient` does that with two interpolations
@@ -99,6 +99,54 @@ def gradient_between_serial(va, vb, theta, shape, lo, h, periodic, xs, out):
     w = np.empty(xs.shape)
     for k in range(xs.shape[0]):
         _gradient_at(k, va, vb, theta, shape, strides, lo, h, periodic, xs, out, i0, w)
+
+
+@nb.njit(cache=True)
+def _value_at(k, va, vb, theta, shape, strides, lo, h, periodic, xs, out, i0, w):
+    """``(1 - theta) Va + theta Vb`` at state ``xs[k]`` into ``out[k]`` (scratch rows as
+    :func:`_gradient_at`): the corners and products of
+    :func:`reachbench.core.interpolation.interp_value`, in its order, on both slices."""
+    nd = shape.shape[0]
+    for d in range(nd):
+        i0[k, d], w[k, d] = _cell(xs[k, d], lo[d], h[d], shape[d], periodic[d])
+    acc_a = 0.0
+    acc_b = 0.0
+    for corner in range(1 << nd):
+        weight = 1.0
+        base = 0
+        for d in range(nd):
+            up = (corner >> d) & 1
+            j = i0[k, d] + up
+            if j >= shape[d]:
+                j = 0  # periodic wrap
+            base += j * strides[d]
+            weight *= w[k, d] if up else 1.0 - w[k, d]
+        acc_a += weight * va[base]
+        if theta != 0.0:
+            acc_b += weight * vb[base]
+    out[k] = acc_a if theta == 0.0 else (1.0 - theta) * acc_a + theta * acc_b
+
+
+@nb.njit(cache=True, parallel=True, error_model="numpy")
+def value_between(va, vb, theta, shape, lo, h, periodic, xs, out):
+    """``out[k] = ((1 - theta) Va + theta Vb)(xs[k])``, the state clamped to the box: the
+    numbers of ``ValueFunction.value(x, tau, outside="clamp")``, without its per-point
+    allocations (a bound's controller asks every member's value at every step)."""
+    strides = _strides(shape)
+    i0 = np.empty(xs.shape, np.int64)
+    w = np.empty(xs.shape)
+    for k in nb.prange(xs.shape[0]):
+        _value_at(k, va, vb, theta, shape, strides, lo, h, periodic, xs, out, i0, w)
+
+
+@nb.njit(cache=True, error_model="numpy")
+def value_between_serial(va, vb, theta, shape, lo, h, periodic, xs, out):
+    """:func:`value_between` on one thread (small batches)."""
+    strides = _strides(shape)
+    i0 = np.empty(xs.shape, np.int64)
+    w = np.empty(xs.shape)
+    for k in range(xs.shape[0]):
+        _value_at(k, va, vb, theta, shape, strides, lo, h, periodic, xs, out, i0, w)
 
 
 #: Below this many states a step runs on one thread.

@@ -67,6 +67,8 @@ class GridGradient:
 
         self._kernels = (rollout_kernels.gradient_between_serial,
                          rollout_kernels.gradient_between)
+        self._value_kernels = (rollout_kernels.value_between_serial,
+                               rollout_kernels.value_between)
         self._parallel_min = rollout_kernels.PARALLEL_MIN
         self._args = rollout_kernels.grid_args(vf.grid)
         self._slices = [np.ascontiguousarray(v, dtype=np.float64).ravel() for v in vf.values]
@@ -81,7 +83,15 @@ class GridGradient:
         return out
 
     def value(self, x: np.ndarray, tau: float) -> np.ndarray:
-        return self.vf.value(x, tau, outside="clamp")
+        """``vf.value(x, tau, outside="clamp")`` (the same numbers), shape ``x.shape[:-1]``."""
+        x = np.asarray(x, dtype=np.float64)
+        lead = x.shape[:-1]
+        a, b, theta = self.vf._bracket(tau)
+        xs = np.ascontiguousarray(x.reshape(-1, x.shape[-1]))
+        out = np.empty(xs.shape[0])
+        kernel = self._value_kernels[xs.shape[0] >= self._parallel_min]
+        kernel(self._slices[a], self._slices[b], float(theta), *self._args, xs, out)
+        return out.reshape(lead)
 
 
 class NestedGradient:
@@ -119,6 +129,8 @@ class _FastLow:
         self.fast = GridGradient(vf)
 
     def value(self, x, tau, outside: str = "clamp"):
+        if outside == "clamp":  # a bound's members, at every step of its controller
+            return self.fast.value(x, tau)
         return self.vf.value(x, tau, outside=outside)
 
     def gradient(self, x, tau, outside: str = "clamp"):

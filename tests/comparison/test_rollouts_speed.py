@@ -59,3 +59,55 @@ def test_early_stop_keeps_every_three_car_verdict_and_saves_steps():
     stopped = (early.steps_simulated < 100) & ~early.failed
     assert stopped.any()
     assert np.all(full.min_target[stopped] > 0)
+
+
+def test_the_value_kernel_is_the_value_functions_clamped_value_bit_for_bit():
+    from reachbench import Grid, ValueFunction
+    from reachbench.evaluation.rollouts import GridGradient
+
+    system = make_system("dubins3d")
+    grid = Grid.for_system(system, 17)
+    rng = np.random.default_rng(5)
+    vf = ValueFunction(rng.normal(size=(3, *grid.shape)), np.array([0.0, 0.4, 1.0]), grid)
+    lo, hi = np.asarray(system.domain.lo), np.asarray(system.domain.hi)
+    x = rng.uniform(lo - 0.3, hi + 0.3, (3000, 3))  # some beyond the box, headings wrapped
+    fast = GridGradient(vf)
+    fast._parallel_min = 1000
+    for tau in (0.0, 0.4, 0.65, 1.0):
+        for n in (7, 3000):  # the serial and the parallel kernel
+            np.testing.assert_array_equal(fast.value(x[:n], tau),
+                                          vf.value(x[:n], tau, outside="clamp"))
+
+
+def test_a_pairwise_bound_controller_rolls_out_the_same_with_the_fast_fields():
+    """multivehicle9d's pairwise bound (members on random pair grids): the fast fields of
+    gradient_field give the bound's numbers and the same rollout outcomes."""
+    from reachbench import Grid, ValueFunction
+    from reachbench.core.bounds import BoundValue
+    from reachbench.core.projection import ProjectedValue
+    from reachbench.evaluation.rollouts import gradient_field
+
+    system = make_system("multivehicle9d")
+    bound = system.bounds()["pairwise"]
+    rng = np.random.default_rng(6)
+    members = []
+    for m in bound.members:
+        grid = Grid.for_system(m.system, 9)
+        values = rng.normal(size=(2, *grid.shape)) + m.system.target(tuple(grid.states().T), np) \
+            .reshape(grid.shape)
+        members.append(ProjectedValue(ValueFunction(values, np.array([0.0, 1.0]), grid), m))
+    slow = BoundValue(members, bound.side, [m.name for m in bound.members])
+    fast = gradient_field(slow)
+    x0 = sample_uniform(system, 120, np.random.default_rng(7))
+    for tau in (0.0, 0.3, 1.0):
+        np.testing.assert_array_equal(fast.value(x0, tau), slow.value(x0, tau))
+        np.testing.assert_array_equal(fast.active(x0, tau), slow.active(x0, tau))
+
+    class Plain:  # the bound without the fast fields (gradient_field leaves it alone)
+        def gradient(self, x, tau):
+            return slow.gradient(x, tau)
+
+    a = simulate(system, x0, slow, slow, horizon=1.0, dt=0.04, early_stop=True)
+    b = simulate(system, x0, Plain(), Plain(), horizon=1.0, dt=0.04, early_stop=True)
+    _same(a, b)
+    assert 0 < a.violations < a.n
