@@ -25,11 +25,23 @@ inside the tube: :func:`envelope` drops each point that lies on the inner side o
 another sheet's tangent plane nearby (an exact test up to a curvature allowance),
 and points deep inside a coarse grid solution's BRT.
 
-Not constructed: singular arcs (``sigma = 0`` or ``p3 = 0`` on an interval, both
-players going straight) start only from measure-zero initial conditions (``th`` in
-``{0, pi}``, ``psi = th``), which the sampling avoids; a surface filled only by
-characteristics leaving a singular arc (a universal surface) would be missing from
-the sample, not wrong in it.
+Validated against the grid solution's convergence (``test_zero_level_air3d.py``,
+``benchmarks/bench_zero_level.py``): on the ``barrier`` and ``target`` sheets
+``|V_h|`` at the points falls as the grid refines (barrier sheet, one point per
+0.02-cube, 151^3 witness: RMS 2.65e-3 / 1.91e-3 / 1.51e-3 / 1.34e-3 on 45 / 68 / 101
+/ 151 nodes per axis away from the target and the line ``psi = 0``; 1.1e-2 to 5.6e-3
+at order 0.5 on that line, where the barrier meets the target). The points kept of
+the ``front`` sheet and of the singular families do not converge (their ``|V_h|``
+stays at 6e-3 and 1.4e-2): not all of them lie on the zero level, so they serve
+:func:`envelope` only and are no test reference. Near the target (``r < 0.27``) the
+barrier sheet's ``|V_h|`` stops falling at 1.9e-4, about the construction's own
+accuracy there (``H`` is kept to 1e-4: a switch inside a step is found by a linear
+guess).
+
+Singular arcs (``sigma = 0`` or ``p3 = 0`` on an interval, a player going straight)
+start only from measure-zero initial conditions (``th`` in ``{0, pi}``, ``psi = th
++ pi``), which the regular sampling avoids; the characteristics leaving them at
+every time (``_singular``, kind ``SINGULAR``) are the unvalidated part above.
 """
 
 from __future__ import annotations
