@@ -4,8 +4,9 @@ The rollouts of a verification are independent: :class:`RolloutPool` cuts the in
 states into contiguous blocks, rolls each out on a worker and joins the results in the
 original order, so a run's outcomes, its seeds (every state is still drawn in this
 process) and its verdict are those of one process. The fields travel once per worker
-as plain data (:mod:`reachbench.evaluation.shipping`), never as pickled objects of the
-run.
+as plain data (:mod:`reachbench.evaluation.shipping`: what dask serialises is dicts of
+numbers, strings and arrays, never an object of the run). The few trajectories recorded
+in full for the figures are rolled out here.
 
 ``--rollout-workers N`` starts a LocalCluster of ``N`` worker processes (one thread
 each, like ``reachbench sweep --workers``) for the verification; ``--scheduler ADDRESS``
@@ -23,7 +24,6 @@ import importlib.util
 import logging
 import math
 import multiprocessing
-import os
 import secrets
 import time
 from collections.abc import Mapping
@@ -55,12 +55,13 @@ def _requested(options: Mapping[str, Any]) -> tuple[str | None, int | None]:
     return options.get("rollout_scheduler"), options.get("rollout_workers")
 
 
-def check_options(options: Mapping[str, Any]) -> None:
+def check_options(options: Mapping[str, Any], system=None) -> None:
     """Refuse bad ``--scheduler`` / ``--rollout-workers`` values in one line, before any solve.
 
     dask must be installed, the two options exclude each other, the worker count lies
-    in 1..:data:`MAX_WORKERS`, a scheduler must answer, and local workers cannot be
-    started from inside a sweep's worker process.
+    in 1..:data:`MAX_WORKERS`, a scheduler must answer, local workers cannot be started
+    from inside a sweep's worker process, and what the workers rebuild must come by a
+    name: not a model handed over in Python, not a ``system`` instance of no spec.
 
     Raises
     ------
@@ -78,6 +79,7 @@ def check_options(options: Mapping[str, Any]) -> None:
     if scheduler is not None and workers is not None:
         raise UsageError("--rollout-workers starts local workers; an existing cluster "
                          "(--scheduler) has its own: drop one of them")
+    _check_shippable(flag, options, system)
     if workers is not None:
         if isinstance(workers, bool) or not isinstance(workers, int) or \
                 not 1 <= workers <= MAX_WORKERS:
@@ -96,6 +98,20 @@ def check_options(options: Mapping[str, Any]) -> None:
                              f"some with `dask worker {scheduler}`")
     finally:
         client.close()
+
+
+def _check_shippable(flag: str, options: Mapping[str, Any], system) -> None:
+    from reachbench.core.systems import system_spec
+    from reachbench.harness.runners.foreign_model import is_memory
+
+    if is_memory(options.get("checkpoint")):
+        raise UsageError(f"{flag}: a model handed over in Python lives in this process only, "
+                         "so workers cannot roll it out; drop the option (or save the model "
+                         "and give its checkpoint)")
+    if system is not None and system_spec(system) is None:
+        raise UsageError(f"{flag}: system {system.name!r} came by no name or spec (an "
+                         "instance handed over in Python), so workers cannot re-create it; "
+                         "give it as FILE.py:CLASS or MODULE:CLASS, or drop the option")
 
 
 def _connect_scheduler(address: str):
@@ -141,6 +157,8 @@ class RolloutPool:
         #: Process ids of the workers that rolled out blocks, and the blocks sent.
         self.worker_pids: set[int] = set()
         self.blocks = 0
+        #: CPU seconds of the blocks' threads on the workers (the rebuild of the fields included).
+        self.worker_cpu_s = 0.0
 
     # -- the cluster ------------------------------------------------------------------------
     def _start(self):
@@ -149,12 +167,16 @@ class RolloutPool:
         if self.scheduler is not None:
             self._client = _connect_scheduler(self.scheduler)
         else:
+            import dask
             from dask.distributed import Client, LocalCluster
 
             n = self.workers or cores()
-            self._cluster = LocalCluster(n_workers=n, threads_per_worker=1,
-                                         processes=self.processes, dashboard_address=":0",
-                                         silence_logs=logging.ERROR)
+            # workers log only what is fatal: a heartbeat that meets the closing scheduler
+            # is no news, and a block's error reaches this process as its exception
+            with dask.config.set({"distributed.nanny.pre-spawn-environ": _worker_environ()}):
+                self._cluster = LocalCluster(n_workers=n, threads_per_worker=1,
+                                             processes=self.processes, dashboard_address=":0",
+                                             silence_logs=logging.CRITICAL)
             self._client = Client(self._cluster)
             self._threads = max(1, cores() // n) if self.processes else 1
         return self._client
@@ -232,10 +254,22 @@ class RolloutPool:
         finally:
             bar.close()
         self.worker_pids.update(p.pop("pid") for p in parts)
+        self.worker_cpu_s += sum(p.pop("cpu_s") for p in parts)
         self.blocks += blocks
         log.info("rollouts: %d states in %d blocks on %d workers, %.1f s", n, blocks,
                  self.size(), time.perf_counter() - started)
         return merge(parts)
+
+
+def _worker_environ() -> dict[str, Any]:
+    """dask's environment of a new worker process less ``MALLOC_TRIM_THRESHOLD_``: with it
+    set, :func:`neural.device.keep_freed_memory` leaves the allocator alone, and every
+    freed activation of a network query is unmapped and zeroed again (2x the time)."""
+    import dask
+
+    env = dict(dask.config.get("distributed.nanny.pre-spawn-environ", default={}) or {})
+    env.pop("MALLOC_TRIM_THRESHOLD_", None)
+    return env
 
 
 def _finished(futures):

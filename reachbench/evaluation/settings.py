@@ -291,7 +291,7 @@ def validate_options(request) -> None:
     from reachbench.evaluation.distributed import check_options
 
     settings = EvaluationSettings.from_options(request.options)
-    check_options(request.options)  # --scheduler / --rollout-workers
+    check_options(request.options, request.system)  # --scheduler / --rollout-workers
     system = request.system
     margin = request.options.get("filter_margin")
     if margin is not None and margin != 0.1 and not hasattr(system, "nominal_control"):

@@ -301,13 +301,16 @@ def _limit_threads(payload: dict[str, Any], threads: int | None) -> None:
 
 def rollout_block(payload, token, x0, horizon, dt, problem, early_stop, threads):
     """Roll out one block on a worker: the result's fields as a dict of arrays and numbers,
-    and the worker's process id."""
+    the worker's process id (``pid``) and the block's CPU seconds (``cpu_s``)."""
+    import time
     from dataclasses import fields
 
     from reachbench.evaluation.rollouts import simulate
 
+    started = time.thread_time()
     system, controller, disturbance = _rebuilt(token, payload)
     _limit_threads(payload, threads)
     result = simulate(system, x0, controller, disturbance, horizon=horizon, dt=dt,
                       problem=problem, early_stop=early_stop)
-    return {**{f.name: getattr(result, f.name) for f in fields(result)}, "pid": os.getpid()}
+    return {**{f.name: getattr(result, f.name) for f in fields(result)}, "pid": os.getpid(),
+            "cpu_s": time.thread_time() - started}

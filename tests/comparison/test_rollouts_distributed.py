@@ -104,21 +104,32 @@ def test_two_local_worker_processes_give_one_process_outcomes_and_verdict(tmp_pa
     assert rows[("approx", "delta_rounds")] >= 2 and rows[("approx", "delta_verified")] == 1
 
 
-def test_the_one_pass_on_worker_threads_equals_one_process(tmp_path, monkeypatch):
-    """L4DC's one uniform pass: the pass and its outlier curve rest on the same outcomes."""
+def test_the_one_pass_on_an_existing_scheduler_equals_one_process(tmp_path, monkeypatch):
+    """L4DC's one uniform pass, its rollouts on the workers of a cluster given by address
+    (``--scheduler``; worker threads here) and on local workers (threads)."""
+    from dask.distributed import LocalCluster
+
+    pools = []
+    monkeypatch.setattr(distributed, "RolloutPool", lambda **kw: pools.append(
+        RolloutPool(processes=False, **kw)) or pools[-1])
     system, ref, outer, approx = _losing_2d()
     settings = EvaluationSettings(samples=5000, dt=0.01, epsilon=0.05, beta=1e-3, rounds=1,
                                   record=0, delta_method="one-pass", outliers=0,
                                   sampling="uniform")
-    pools = []
-    monkeypatch.setattr(distributed, "RolloutPool", lambda **kw: pools.append(
-        RolloutPool(processes=False, **kw)) or pools[-1])
     tables = []
-    for label, options in (("one", {}), ("two", {"rollout_workers": 2})):
-        ctx = _Ctx(tmp_path / label, system, {"grid": ref, "approx": approx}, options=options)
-        verify_solver(ctx, "approx", "reference", settings, 1.0)
-        tables.append(ctx.table())
-    assert tables[0] == tables[1] and pools[0].blocks >= 2
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=False,
+                      dashboard_address=":0") as cluster:
+        address = {"rollout_scheduler": cluster.scheduler_address}
+        for label, options in (("one", {}), ("address", address),
+                               ("local", {"rollout_workers": 2})):
+            check_options(options, system)
+            ctx = _Ctx(tmp_path / label, system, {"grid": ref, "approx": approx},
+                       options=options)
+            verify_solver(ctx, "approx", "reference", settings, 1.0)
+            tables.append(ctx.table())
+    assert tables[0] == tables[1] == tables[2]
+    assert [p.scheduler is not None for p in pools] == [True, False]
+    assert all(p.blocks >= 2 for p in pools)
     assert dict(((s, m), v) for s, m, v, *_ in tables[0])[("approx", "delta_violators")] > 10
 
 
@@ -195,6 +206,24 @@ def test_a_model_handed_over_in_python_is_refused_in_one_line():
     with pytest.raises(UsageError, match="--rollout-workers") as err:
         pack(system, Mine())
     assert "\n" not in str(err.value)
+
+
+def test_what_workers_cannot_rebuild_is_refused_before_any_solve():
+    from dataclasses import dataclass
+
+    from reachbench.core.systems.analytic import Integrator2D
+
+    @dataclass(frozen=True)
+    class Unnamed(Integrator2D):  # handed over in Python: no name or spec re-creates it
+        pass
+
+    for options, system, says in (
+            ({"rollout_workers": 2, "checkpoint": "memory:module-0123"}, None, "in Python"),
+            ({"rollout_workers": 2}, Unnamed(), "no name or spec")):
+        with pytest.raises(UsageError, match=says) as err:
+            check_options(options, system)
+        assert "\n" not in str(err.value) and "--rollout-workers" in str(err.value)
+    check_options({"rollout_workers": 2}, make_system("integrator2d"))  # a built-in is fine
 
 
 def test_without_dask_the_option_is_one_line_and_exit_2_before_any_solve(tmp_path, capsys,
