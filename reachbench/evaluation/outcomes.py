@@ -15,7 +15,10 @@ Euler step (the protocol is in :mod:`reachbench.evaluation.rollouts`):
 :meth:`~reachbench.core.systems.base.AbstractSystem.target_rate_bound`, ``l`` falls by
 at most ``R (t_K - t_k)`` over the steps left, so a state with
 ``l(x_k) > R (T - t_k)`` can no longer reach the target: safe (avoid) or failed
-(reach) for good. Entering the target (or the obstacle) decides at once, too.
+(reach) for good. A system that knows more, state by state, says so with
+``target_fall_bound(x, time_left, xp)`` (how much ``l`` can still fall at each state;
+``multivehicle9d``: pair by pair, with the heading gap), and the smaller bound is
+used. Entering the target (or the obstacle) decides at once, too.
 
 **Unverified.** A failure is a fact whatever the disturbance field played: every
 input it plays is admissible. A *good* outcome (safe, success) only shows what the
@@ -207,6 +210,7 @@ class Rules:
     domain: tuple[np.ndarray, np.ndarray]  # the system's box (left_domain)
     extrapolated: Any = None  # the field's own extrapolated(x) test, preferred to the box
     adversary: bool = True  # the system has a disturbance (else nothing is unverified)
+    fall: Any = None  # the system's target_fall_bound(x, time_left, xp), if it has one
 
     @classmethod
     def build(cls, system, problem: str | None, steps: int, dt: float, field) -> "Rules":
@@ -216,10 +220,12 @@ class Rules:
         if not rate >= 0:
             raise ValueError(f"{system.name}.target_rate_bound() = {rate!r}: must be >= 0")
         own = getattr(field, "extrapolated", None)
+        fall = getattr(system, "target_fall_bound", None)
         return cls(problem, sense, problem == "brat", rate, int(steps), float(dt),
                    field_box(system, field),
                    _box_arrays(dom.lo, dom.hi, [i in system.periodic_axes for i in range(dom.dim)]),
-                   own if callable(own) else None, system.disturbance_box.dim > 0)
+                   own if callable(own) else None, system.disturbance_box.dim > 0,
+                   fall if callable(fall) else None)
 
     @property
     def same_box(self) -> bool:
@@ -232,11 +238,15 @@ class Rules:
         own box (a field with its own ``extrapolated`` test sees the true state)."""
         return x if self.extrapolated is not None else np.clip(x, *self.trusted)
 
-    def reach_bound(self, k: int) -> float:
-        """The most ``l`` can fall over the steps after step ``k`` (with a round-off margin)."""
-        if not math.isfinite(self.rate):
-            return math.inf
-        return self.rate * (self.steps - k) * self.dt * (1.0 + 1e-9) + 1e-12
+    def reach_bound(self, k: int, xs=None):
+        """The most ``l`` can fall over the steps after step ``k`` (with a round-off margin):
+        a number, or per state (``(N,)``) given the states ``xs`` and a ``fall`` bound."""
+        bound = math.inf if not math.isfinite(self.rate) else \
+            self.rate * (self.steps - k) * self.dt * (1.0 + 1e-9) + 1e-12
+        if self.fall is None or xs is None:
+            return bound
+        fall = np.asarray(self.fall(xs, (self.steps - k) * self.dt, np), dtype=float)
+        return np.minimum(fall * (1.0 + 1e-9) + 1e-12, bound)
 
 
 def _outside(box: tuple[np.ndarray, np.ndarray], x: np.ndarray) -> np.ndarray:
@@ -290,7 +300,7 @@ class Tracker:
             self.decided[:] = True
         else:
             self.decided |= ~np.isnan(self.hit) | ~np.isnan(self.obstacle) \
-                | (lk > rules.reach_bound(k))
+                | (lk > rules.reach_bound(k, xs))
         outside = _outside(rules.domain, x)
         self.left |= outside
         if not rules.adversary:

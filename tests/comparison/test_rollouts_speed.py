@@ -111,3 +111,48 @@ def test_a_pairwise_bound_controller_rolls_out_the_same_with_the_fast_fields():
     b = simulate(system, x0, Plain(), Plain(), horizon=1.0, dt=0.04, early_stop=True)
     _same(a, b)
     assert 0 < a.violations < a.n
+
+
+def test_the_pairwise_heading_bound_is_sound_and_never_looser_than_the_rate_bound():
+    """l after any turn inputs over the time left stays above l - target_fall_bound, and
+    the bound is at most 2 v t (the rate bound), attained by two cars head on."""
+    system = make_system("multivehicle9d")
+    rng = np.random.default_rng(8)
+    x = sample_uniform(system, 400, rng)
+    dt, steps = 0.01, 60
+    fall = system.target_fall_bound(tuple(x.T), steps * dt, np)
+    assert np.all(fall >= 0) and np.all(fall <= 2 * system.velocity * steps * dt + 1e-12)
+    l0 = system.target(tuple(x.T), np)
+    for trial in range(20):  # random and adversarial-looking bang-bang turn rates
+        y = x.copy()
+        sign = rng.choice([-1.0, 1.0], size=(x.shape[0], 3))
+        for k in range(steps):
+            u = sign * system.omega_max if trial % 2 else \
+                rng.choice([-1.0, 1.0], size=(x.shape[0], 3)) * system.omega_max
+            f = system.dynamics(tuple(y.T), tuple(u.T), (), np)
+            y += dt * np.stack(np.broadcast_arrays(*f), axis=-1)
+            lk = system.target(tuple(y.T), np)
+            assert np.all(lk >= l0 - fall - 1e-12)
+    head_on = np.zeros((1, 9))
+    head_on[0, [0, 2, 4, 5]] = (-0.5, 0.5, 0.0, 0.9)  # cars 1, 2 on a line; car 3 far off
+    head_on[0, 6:] = (0.0, np.pi, 0.0)
+    t = 0.3
+    np.testing.assert_allclose(system.target_fall_bound(tuple(head_on.T), t, np),
+                               2 * system.velocity * t, rtol=1e-12)
+
+
+def test_the_heading_bound_stops_three_car_rollouts_sooner_with_the_same_verdicts():
+    from reachbench.core.systems.multivehicle9d import MultiVehicle9D
+
+    class RateOnly(MultiVehicle9D):
+        target_fall_bound = None  # the rule "l > 2 v t_left" alone
+
+    system, plain = make_system("multivehicle9d"), RateOnly()
+    x0 = sample_uniform(system, 600, np.random.default_rng(9))
+    ctrl = Steer(9, seed=4)
+    a = simulate(system, x0, ctrl, ctrl, horizon=1.0, dt=0.01, early_stop=True)
+    b = simulate(plain, x0, ctrl, ctrl, horizon=1.0, dt=0.01, early_stop=True)
+    _same(a, b, ("failed", "unverified", "target_time"))
+    assert 0 < a.violations < a.n
+    assert np.all(a.steps_simulated <= b.steps_simulated)
+    assert a.steps_simulated.mean() < 0.95 * b.steps_simulated.mean()

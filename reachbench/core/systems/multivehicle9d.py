@@ -120,6 +120,33 @@ class MultiVehicle9D(ControlAffineSystem):
         speeds (an Euler step too: a straight segment of each); a minimum no faster."""
         return 2.0 * self.velocity
 
+    def target_fall_bound(self, x, time_left: float, xp):
+        """How much ``l`` can still fall at each state (``(N,)``) in ``time_left``, pair by
+        pair: the least over the pairs of ``d_ij - r - C(g_ij)`` subtracted from ``l``.
+
+        Two cars ``v`` apart in heading by ``g`` (on the circle) move apart or together at
+        most ``2 v sin(g / 2)``, and ``g`` grows by at most ``2 omega`` per second; so a
+        pair closes by at most ``C(g) = int_0^t 2 v sin(min(pi, g + 2 omega s) / 2) ds``
+        over the time ``t`` left. An Euler step moves each car straight, by
+        ``2 v h sin(g_k / 2)`` relative to the other with ``g_k <= g + 2 omega k h``: the
+        left sum of an increasing integrand, below the integral. The rule "every pair
+        farther apart than it can close in the time left" with the heading gap; never more
+        than ``target_rate_bound() * time_left``.
+        """
+        v, w, t = self.velocity, self.omega_max, float(time_left)
+        fall = None
+        for a, b in ((0, 1), (0, 2), (1, 2)):
+            (ax, ay, ath), (bx, by, bth) = CARS[a], CARS[b]
+            d = xp.sqrt((x[ax] - x[bx]) ** 2 + (x[ay] - x[by]) ** 2)
+            gap = xp.abs(xp.remainder(x[ath] - x[bth] + math.pi, 2 * math.pi) - math.pi)
+            turn = xp.minimum(xp.clip((math.pi - gap) / (2 * w), 0.0, None), t)  # to pi
+            close = (2 * v / w) * (xp.cos(gap / 2) - xp.cos((gap + 2 * w * turn) / 2)) \
+                + 2 * v * (t - turn)
+            # l falls by at most l - (d - r - close) through this pair
+            margin = d - self.collision_r - close
+            fall = margin if fall is None else xp.minimum(fall, margin)
+        return self.target(x, xp) - fall
+
     def recentre(self, x: np.ndarray) -> np.ndarray:
         """The same situation with all three cars moved together so that the midpoint
         of their positions' bounding box is the origin (``(N, 9)`` states).
