@@ -9,7 +9,9 @@ cached under ``--results``), the estimate of
   reference's own zero-level points (surface-weighted RMS, and the maximum);
 * Air3D: ``|V_h|`` at the analytic barrier's points (``tests/analytic/air3d_barrier.py``,
   by characteristics, thinned to one point per 0.02-cube: about uniform in area), on
-  the barrier sheet (the semipermeable surface) and on barrier + target sheets.
+  the barrier sheet (the semipermeable surface); again without the points whose
+  ``|V_h|`` stalls between the two finest grids (not on the zero level, 0.7 % of the
+  sheet); and on barrier + target sheets without them.
 
 Usage::
 
@@ -114,13 +116,23 @@ def air3d_rows(store, threads, sizes, path):
     st = gs.SolverSettings.with_accuracy("very_high", threads=threads)
     sample = barrier(store, threads, max(sizes), path)
     sheet = sample.kind == ab.BARRIER
-    rows = []
-    for n in sizes:
+    both = np.isin(sample.kind, (ab.BARRIER, ab.TARGET))  # the sheets that converge
+    runs = {}
+    for n in sorted(sizes):
         fine, coarse, times = _levels(store, s, n, "brt", st, np.linspace(0, 1, 11))
-        est = _estimate(fine, coarse)
-        err, _ = ab.grid_values(fine, sample.points)
-        both = np.isin(sample.kind, (ab.BARRIER, ab.TARGET))  # the sheets that converge
-        for label, keep in (("barrier sheet", sheet), ("barrier + target", both)):
+        runs[n] = (_estimate(fine, coarse), times, ab.grid_values(fine, sample.points)[0])
+    # points not on the zero level: |V_h| above 3e-3 that does not fall by 5 % between
+    # the two finest grids (the grid converges; such a point has V != 0)
+    finest = sorted(runs)[-2:]
+    stalled = np.zeros(len(sample.points), bool)
+    if len(finest) == 2:
+        a, b = (np.abs(runs[n][2]) for n in finest)
+        stalled = (b > 3e-3) & (b > 0.95 * a)
+    rows = []
+    for n, (est, times, err) in runs.items():
+        for label, keep in (("barrier sheet", sheet),
+                            ("barrier sheet, stalled points left out", sheet & ~stalled),
+                            ("barrier + target, stalled left out", both & ~stalled)):
             e = err[keep]
             rows.append((f"air3d {n}^3, {label} ({keep.sum()} pts)",
                          float(np.sqrt(np.mean(e**2))), float(np.abs(e).max()), est, times,

@@ -31,7 +31,7 @@ Richardson estimate of the fine solution's error, ``e_f = F_s |V_f - V_c| / (r**
   (:func:`~reachbench.evaluation.zero_level.zero_level_error`: the observed order
   where reliable, else 0.5). The band averages above are dominated by the smooth
   parts; against the analytic Air3D barrier (101^3 WENO5) the band RMS was 0.74x the
-  truth, the zero-level RMS is 2.3x (``benchmarks/bench_zero_level.py``).
+  truth, the zero-level RMS is 1.9x (``benchmarks/bench_zero_level.py``).
 """
 
 from __future__ import annotations

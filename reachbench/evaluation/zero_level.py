@@ -131,8 +131,9 @@ def _stencil(n: int, lo: float, h: float, periodic: bool, targets: np.ndarray, w
 TRUSTED_ORDER, MAX_ORDER = 2.0, 5.0
 #: Weighted correlation of the two level differences needed to trust an order.
 MIN_CORRELATION = 0.8
-#: Order where none is trusted: the Crandall-Lions rate, the slowest at a kink.
-FALLBACK_ORDER = 0.5
+#: Order where none is trusted: the Crandall-Lions rate, the slowest at a kink; and its
+#: safety factor: Roache's three-grid value, the order being the slowest already.
+FALLBACK_ORDER, FALLBACK_SAFETY = 0.5, 1.25
 
 
 @dataclass(frozen=True)
@@ -167,8 +168,8 @@ class ZeroLevelError:
 
 
 def zero_level_error(fine: np.ndarray, grid: Grid, coarse: Sequence[np.ndarray],
-                     grids: Sequence[Grid], ratios: Sequence[float], safety: float = 1.5
-                     ) -> ZeroLevelError:
+                     grids: Sequence[Grid], ratios: Sequence[float], safety: float = 1.5,
+                     fallback_safety: float = FALLBACK_SAFETY) -> ZeroLevelError:
     """Estimated error of ``fine`` at the points of its own zero level.
 
     Every solution is interpolated (4-point Lagrange) at the crossings of
@@ -185,10 +186,16 @@ def zero_level_error(fine: np.ndarray, grid: Grid, coarse: Sequence[np.ndarray],
       a slow term at the kinks, which takes over under refinement: on Air3D (WENO5)
       45/68/101 nodes observe 1.36 (1.20 on 68/101/151), where the error on the
       analytic barrier falls at 0.3 (0.8 on the issue's sample) from 101 to 151 nodes.
-      Otherwise the order is ``FALLBACK_ORDER`` (conservative), and the method says why:
+      Otherwise the order is ``FALLBACK_ORDER`` (conservative) with ``fallback_safety``,
+      and the method says why:
       on integrator2d the differences are anti-correlated (-0.45, -0.62: the error
       changes erratically where kinks fall between nodes).
     * RMS ``F_s RMS(d_1) / (r**p - 1)``; maximum ``F_s max|d_1| / (r**p - 1)``.
+      On Air3D (WENO5, 101^3 / 151^3) this is 1.90x / 1.23x the RMS on the analytic
+      barrier sheet, 2.0x / 1.55x its maximum (``benchmarks/bench_zero_level.py``);
+      with ``F_s = 1.5`` in the fallback the RMS bar was 3.1x on 101^3 against the
+      sheet without its points that are not on the zero level (their ``|V_h|`` stays
+      put on 101^3, 151^3 and 201^3).
 
     Parameters
     ----------
@@ -200,8 +207,8 @@ def zero_level_error(fine: np.ndarray, grid: Grid, coarse: Sequence[np.ndarray],
         One or two coarser solutions' values and grids, finest first.
     ratios : sequence of float
         Spacing ratio of each coarse grid to ``grid`` (increasing).
-    safety : float
-        Safety factor ``F_s``.
+    safety, fallback_safety : float
+        Safety factor ``F_s`` with an observed order, and with ``FALLBACK_ORDER``.
 
     Returns
     -------
@@ -224,6 +231,7 @@ def zero_level_error(fine: np.ndarray, grid: Grid, coarse: Sequence[np.ndarray],
         if sums[0] > 0 and sums[1] > 0:
             corr = float(np.sum(weights * diffs[0] * diffs[1])) / math.sqrt(sums[0] * sums[1])
     reliable = corr >= MIN_CORRELATION and observed >= TRUSTED_ORDER
+    f = safety
     if reliable:
         p = min(observed, MAX_ORDER)
         how = (f"order {p:.3g} (observed {observed:.3g} on three levels, differences "
@@ -238,15 +246,16 @@ def zero_level_error(fine: np.ndarray, grid: Grid, coarse: Sequence[np.ndarray],
                        if observed < TRUSTED_ORDER else ""))
             why += f", differences correlated {corr:.2f}" + (
                 f" < {MIN_CORRELATION:g}" if not corr >= MIN_CORRELATION else "")
-        p, how = FALLBACK_ORDER, (f"order {FALLBACK_ORDER:g} assumed, the slowest rate at a "
-                                  f"kink (observed order not reliable: {why})")
+        p, f, how = FALLBACK_ORDER, fallback_safety, (
+            f"order {FALLBACK_ORDER:g} assumed, the slowest rate at a kink (observed order "
+            f"not reliable: {why})")
     r = ratios[0]
-    factor = safety / (r**p - 1.0)
+    factor = f / (r**p - 1.0)
     return ZeroLevelError(
         rms=factor * rms[0], max=factor * float(np.abs(diffs[0]).max()), points=len(points),
         order=float(p), observed=observed, correlation=corr, reliable=bool(reliable),
         method=(f"Richardson at {len(points)} points on the zero level: {how}, ratio {r:.3g}, "
-                f"safety factor {safety:g}"))
+                f"safety factor {f:g}"))
 
 
 def _observed_order(d1: float, d2: float, r1: float, r2: float) -> float:

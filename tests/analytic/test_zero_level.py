@@ -6,10 +6,10 @@ analytic check samples a reference), surface-weighted RMS and maximum; estimate:
 ``--reference-check``. Ratios estimate / true at tau = T measured when this was
 written (WENO5, ``very_high``; RMS, max):
 
-    integrator1d  101: 26, 26      201: 745, 745  (true 2e-7, 3e-10: V is linear there)
-    integrator2d   41: 17, 13       81: 20, 10    (differences anti-correlated: 0.5)
+    integrator1d  101: 22, 22      201: 25, 25    (true 2e-7, 3e-10: V is linear there)
+    integrator2d   41: 14, 11       81: 16, 8.5   (differences anti-correlated: 0.5)
     advection2d    32: 2.5, 1.7     48: 2.2, 1.8  (order 4.3 observed and used)
-    reachavoid1d  201: 82, 82      401: 6188, 6188 (true 3e-9, 1e-13)
+    reachavoid1d  201: 68, 68      401: 5157, 5157 (true 3e-9, 1e-13)
 """
 
 import math
@@ -94,6 +94,7 @@ def test_a_clean_high_order_is_observed_and_used():
 def test_an_unreliable_order_falls_back_to_the_kink_rate(error, why):
     est = _zero(_levels([(61, 61), (41, 41), (28, 28)], error))
     assert not est.reliable and est.order == FALLBACK_ORDER and why in est.method
+    assert "safety factor 1.25" in est.method  # Roache's three-grid value with order 0.5
 
 
 def test_one_coarse_level_and_no_zero_level():

@@ -9,8 +9,9 @@ against the grid solution's convergence: on the sheets it ships (barrier and tar
 31^3 / 41^3 / 61^3: barrier sheet (469 points) 4.24e-3 / 3.61e-3 / 2.95e-3, target
 sheet (788) 1.76e-3 / 1.42e-3 / 6.6e-4; the front (32 points: 6.2e-3 / 6.1e-3 /
 6.3e-3) and singular sheets did not converge (their points are not all on the zero
-level) and are not used. At 61^3 the zero-level estimate is 7.0e-3 (order 0.5, the
-differences correlated 0.66) against 2.95e-3 on the barrier sheet, max 7.0e-2 vs 1.5e-2.
+level) and are not used. At 61^3 the zero-level estimate is 5.9e-3 (order 0.5: observed
+1.35, the differences correlated 0.66) against 2.95e-3 on the barrier sheet, max 5.8e-2
+against 1.5e-2.
 """
 
 import math
