@@ -185,7 +185,8 @@ def zero_level_error(fine: np.ndarray, grid: Grid, coarse: Sequence[np.ndarray],
       order observed below 2 cannot be told from a mixture of a fast smooth term and
       a slow term at the kinks, which takes over under refinement: on Air3D (WENO5)
       45/68/101 nodes observe 1.36 (1.20 on 68/101/151), where the error on the
-      analytic barrier falls at 0.3 (0.8 on the issue's sample) from 101 to 151 nodes.
+      analytic barrier falls at 0.3 to 0.6 (0.8 on the issue's sample) from 101 to
+      151 nodes.
       Otherwise the order is ``FALLBACK_ORDER`` (conservative) with ``fallback_safety``,
       and the method says why:
       on integrator2d the differences are anti-correlated (-0.45, -0.62: the error
