@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 
 import gridsolver as gs
-from reachbench import Grid, ValueFunction, make_system
+from reachbench import Grid, make_system
 from reachbench.evaluation.reference_error import estimate_reference_error
 from reachbench.evaluation.zero_level import (FALLBACK_ORDER, lagrange_at, zero_level_error,
                                               zero_level_points)
