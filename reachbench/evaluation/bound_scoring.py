@@ -30,7 +30,8 @@ def error_bar(estimates, keys, tau: float) -> tuple[float, str]:
     ``estimates`` maps ``(key, tau)`` to the member's
     :class:`~reachbench.evaluation.reference_error.ReferenceUncertainty` (Richardson
     from its coarser solves, with the safety factor). ``e`` is the maximum over members
-    of the estimated largest error on the band ``|V| <= band_width``: a state whose
+    of the estimated largest error near its zero level (the larger of the band
+    ``|V| <= band_width`` and the zero level itself, ``near_zero_max``): a state whose
     bound value lies beyond ``e`` keeps its sign under every member's error. ``0`` with
     ``how`` saying so when a member has no check.
     """
@@ -41,7 +42,7 @@ def error_bar(estimates, keys, tau: float) -> tuple[float, str]:
             return 0.0, (f"no error bar: {key} has no reference check "
                          "(--reference-check off or its grid too small); certain errors may "
                          "include the grids' own errors")
-        value = est.band_max if math.isfinite(est.band_max) else est.value_max
+        value = est.near_zero_max if math.isfinite(est.near_zero_max) else est.value_max
         bars.append(float(value))
     return max(bars), "largest estimated error of a member near its zero level"
 

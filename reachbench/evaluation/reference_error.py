@@ -131,6 +131,18 @@ class ReferenceUncertainty:
     zero_level_correlation: float = math.nan
     zero_level_method: str = "not estimated"
 
+    @property
+    def near_zero_rms(self) -> float:
+        """The larger of the band and zero-level RMS estimates: what a verdict near the
+        zero level can rest on (the band average is dominated by the smooth parts, the
+        error concentrates at the zero level's kinks; issue 21)."""
+        return _larger(self.band_rms, self.zero_level_rms)
+
+    @property
+    def near_zero_max(self) -> float:
+        """The larger of the band and zero-level maxima (see :attr:`near_zero_rms`)."""
+        return _larger(self.band_max, self.zero_level_max)
+
     def metrics(self) -> dict[str, tuple[float, str]]:
         """``{metric name: (value, unit)}`` of the reference, for metric rows."""
         return {
@@ -241,7 +253,8 @@ class ResolutionFlag:
 #: solver metric -> (the reference's estimate in the same measure, its power)
 _RESOLUTION = {
     "mse": ("value_rms", 2), "mae": ("value_mae", 1), "max_error": ("value_max", 1),
-    "band_mse": ("band_rms", 2), "band_mae": ("band_mae", 1), "band_max_error": ("band_max", 1),
+    "band_mse": ("near_zero_rms", 2), "band_mae": ("band_mae", 1),
+    "band_max_error": ("near_zero_max", 1),
     **dict.fromkeys(("volume_error_pct", "false_safe_pct", "false_unsafe_pct",
                      "volume_difference_pct", "iou"), ("volume_uncertainty_pct", 1)),
 }
@@ -298,6 +311,12 @@ def below_resolution(rows: Iterable[Mapping], estimate: ReferenceUncertainty
 
 
 # -- helpers ----------------------------------------------------------------------------------
+def _larger(a: float, b: float) -> float:
+    """The larger of two estimates, ignoring one that is ``nan`` (not estimated)."""
+    finite = [float(v) for v in (a, b) if math.isfinite(v)]
+    return max(finite) if finite else math.nan
+
+
 def _rms(a: np.ndarray) -> float:
     return float(np.sqrt(np.mean(a**2))) if a.size else float("nan")
 
