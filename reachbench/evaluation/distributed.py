@@ -256,8 +256,9 @@ class RolloutPool:
         self.worker_pids.update(p.pop("pid") for p in parts)
         self.worker_cpu_s += sum(p.pop("cpu_s") for p in parts)
         self.blocks += blocks
-        log.info("rollouts: %d states in %d blocks on %d workers, %.1f s", n, blocks,
-                 self.size(), time.perf_counter() - started)
+        log.info("rollouts: %d states in %d blocks on %d workers, %.1f s (%.1f CPU s there "
+                 "so far)", n, blocks, self.size(), time.perf_counter() - started,
+                 self.worker_cpu_s)
         return merge(parts)
 
 
