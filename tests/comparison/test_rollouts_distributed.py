@@ -164,6 +164,29 @@ def test_the_fields_travel_as_plain_data_and_come_back_the_same():
         assert np.array_equal(a.value(x, 0.7), b.value(x, 0.7))
 
 
+def test_the_pairwise_bound_of_the_9d_game_travels_recentred():
+    """multivehicle9d's reference: a recentred bound over the pairs' projections."""
+    from reachbench import Grid
+    from reachbench.evaluation.recentring import Recentred, recentred
+
+    system = make_system("multivehicle9d")
+    bound = system.bounds()["pairwise"]
+    rng = np.random.default_rng(0)
+    members = []
+    for m in bound.members:
+        grid = Grid.for_system(m.system, 9)
+        values = rng.normal(size=(2, *grid.shape))
+        members.append(ProjectedValue(ValueFunction(values, np.array([0.0, 1.0]), grid), m))
+    field = recentred(system, BoundValue(members, bound.side, [m.name for m in bound.members]))
+    payload = pack(system, field)
+    _assert_plain(payload)
+    _, field2 = unpack(payload)
+    assert isinstance(field2, Recentred)
+    x = sample_uniform(system, 100, np.random.default_rng(1))
+    assert np.array_equal(field.gradient(x, 0.5), field2.gradient(x, 0.5))
+    assert np.array_equal(field.extrapolated(x), field2.extrapolated(x))
+
+
 def test_a_network_travels_as_its_spec_and_weights():
     torch = pytest.importorskip("torch")
     from neural.forms import ModelSpec, ValueModel
