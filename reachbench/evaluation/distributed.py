@@ -173,7 +173,7 @@ class RolloutPool:
             n = self.workers or cores()
             # workers log only what is fatal: a heartbeat that meets the closing scheduler
             # is no news, and a block's error reaches this process as its exception
-            with dask.config.set({"distributed.nanny.pre-spawn-environ": _worker_environ()}):
+            with dask.config.set({"distributed.nanny.pre-spawn-environ": worker_environ()}):
                 self._cluster = LocalCluster(n_workers=n, threads_per_worker=1,
                                              processes=self.processes, dashboard_address=":0",
                                              silence_logs=logging.CRITICAL)
@@ -262,7 +262,7 @@ class RolloutPool:
         return merge(parts)
 
 
-def _worker_environ() -> dict[str, Any]:
+def worker_environ() -> dict[str, Any]:
     """dask's environment of a new worker process less ``MALLOC_TRIM_THRESHOLD_``: with it
     set, :func:`neural.device.keep_freed_memory` leaves the allocator alone, and every
     freed activation of a network query is unmapped and zeroed again (2x the time)."""

@@ -85,11 +85,18 @@ def _connect(scheduler: str | None, workers: int | None):
         except (OSError, TimeoutError, ValueError) as exc:
             raise UsageError(f"--scheduler {scheduler}: cannot connect ({exc}); start one "
                              "with `dask scheduler` and `dask worker ADDRESS`") from None
+    import dask
+
+    from reachbench.evaluation.distributed import worker_environ
+
     n = workers or default_workers()
     # ":0": a free port for the scheduler's HTTP routes (None still binds 8787, which a
-    # second sweep or any other dask cluster on the machine would already hold)
-    cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
-                           dashboard_address=":0", silence_logs=logging.ERROR)
+    # second sweep or any other dask cluster on the machine would already hold); the
+    # workers' environment without dask's MALLOC_TRIM_THRESHOLD_, which halves the speed
+    # of a training in a cell (neural.device.keep_freed_memory)
+    with dask.config.set({"distributed.nanny.pre-spawn-environ": worker_environ()}):
+        cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
+                               dashboard_address=":0", silence_logs=logging.ERROR)
     return Client(cluster), cluster, n
 
 
