@@ -83,7 +83,8 @@ class TrainingConfig:
         cut the MSE of an Air3D proxy 20-fold (reports/BENCHMARKS.md).
     negative_weight_until, negative_weight_final
         ``negative_weight`` holds for the first ``negative_weight_until`` of all
-        steps, ``negative_weight_final`` after. The weight also shifts the level of
+        steps, ``negative_weight_final`` after (avoid problems; reach and reach-avoid
+        ones use ``reach_weight_final``). The weight also shifts the level of
         V (a larger weight biases V up, towards false-safe; weight 1 leaves the
         BRT too large); a lighter final weight keeps the branch chosen early and
         trims the bias.
@@ -94,9 +95,20 @@ class TrainingConfig:
         (negative residuals, V errs up: towards false-safe in an avoid problem,
         towards false-unreach in a reach one), ``grow`` (positive residuals) or
         ``neutral`` (weight 1). ``negative_weight`` keeps its name from when only
-        ``shrink`` existed. Both are ``shrink``: on closed-form reach problems the
-        mirrored ``grow`` left 1.5-2x the false-reach volume (issue 19,
-        reports/BENCHMARKS.md; ``tests/neural/test_reach_training.py`` holds it).
+        ``shrink`` existed. Both are ``shrink``: it selects the viscosity solution in
+        either sense; ``grow`` left 2.5x the false-reach volume and 3x the MSE of
+        ``shrink`` on ``dubins3d`` reach and more false-reach on the closed-form
+        ``integrator2d`` reach (issue 19; ``tests/neural/test_reach_training.py``).
+    reach_weight_final
+        ``negative_weight_final`` of a reach or reach-avoid problem (avoid problems
+        use ``negative_weight_final``). The late weight moves V the same way in
+        either sense, but the conservative side is the opposite one: lowering the
+        weight lowers V, which grows an avoid problem's BRT (towards false-unsafe,
+        the safe side) and a reach problem's reach set (towards false-reach, the
+        dangerous side). So the profiles lower it for avoid only and keep the reach
+        weight (issue 19: measured on dubins3d reach and integrator2d). A stored
+        configuration from before the field existed used ``negative_weight_final``
+        for both senses, and :meth:`from_dict` restores it so.
     engine
         ``fused``: hand-written derivatives of the sine MLP (:mod:`neural.fused`,
         about twice as fast on a CPU); ``autograd``: double backward through
@@ -135,6 +147,7 @@ class TrainingConfig:
     negative_weight: float = 1.0
     negative_weight_until: float = 1.0
     negative_weight_final: float = 1.0
+    reach_weight_final: float = 1.0
     avoid_weighting: str = "shrink"
     reach_weighting: str = "shrink"
     loss: str = "l1"
@@ -168,7 +181,7 @@ class TrainingConfig:
                 raise UsageError(f"--neural-set {name}={value!r}: must be positive and "
                                  "finite")
         non_negative = ("prior_steps", "pretrain_steps", "time_margin", "pde_weight", "negative_weight",
-                        "negative_weight_final")
+                        "negative_weight_final", "reach_weight_final")
         for name in non_negative:
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0):
@@ -213,8 +226,15 @@ class TrainingConfig:
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> "TrainingConfig":
-        """Rebuild from :meth:`to_dict` output (unknown keys are an error)."""
-        return cls().replace(dict(data))
+        """Rebuild from :meth:`to_dict` output (unknown keys are an error).
+
+        Output written before ``reach_weight_final`` existed trained reach problems
+        with ``negative_weight_final``; without the key, that is what it gets.
+        """
+        data = dict(data)
+        if "reach_weight_final" not in data and "negative_weight_final" in data:
+            data["reach_weight_final"] = data["negative_weight_final"]
+        return cls().replace(data)
 
 
 def _convert(name: str, raw: str, kind: type) -> Any:

@@ -74,6 +74,21 @@ def sign_weights(problem_sense: str, weight: float, rule: str) -> tuple[float, f
                      f"{SIGN_RULES}")
 
 
+def step_weights(config, problem_sense: str, step: int) -> tuple[float, float]:
+    """``(negative, positive)`` residual weights of training step ``step`` (0-based).
+
+    ``config.negative_weight`` for the first ``negative_weight_until`` of all steps,
+    then the sense's final weight (``negative_weight_final`` for avoid,
+    ``reach_weight_final`` for reach and reach-avoid), placed on a residual sign by
+    the sense's rule (:func:`sign_weights`).
+    """
+    avoid = problem_sense == "avoid"
+    early = step < config.negative_weight_until * config.total_steps
+    final = config.negative_weight_final if avoid else config.reach_weight_final
+    return sign_weights(problem_sense, config.negative_weight if early else final,
+                        config.avoid_weighting if avoid else config.reach_weighting)
+
+
 def _norm(r: torch.Tensor, kind: str, negative_weight: float = 1.0,
           positive_weight: float = 1.0) -> torch.Tensor:
     """Mean ``|r|`` (l1) or ``r^2`` (l2), negative (positive) residuals weighted over."""

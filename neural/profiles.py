@@ -16,10 +16,15 @@ PROFILES: dict[str, TrainingConfig] = {
     # last half, and negative residuals weighted 4x (1.5x once the curriculum is done):
     # the weight removes the spurious BRT "tails" a symmetric loss leaves; the lighter
     # final weight trades false-safe volume (and rollout violations) for false-unsafe.
+    # A reach (or reach-avoid) problem keeps the 4x to the end (reach_weight_final): a
+    # lighter weight lowers V there too, which grows the reach set, towards false-reach.
+    # On dubins3d reach (sweep-profile screens against the 101^3 grid) false-reach fell
+    # 0.166 -> 0.089 -> 0.039 % of the domain with the final weight 1.5 -> 2.5 -> 4, the
+    # rollout failures 46 -> 24 -> 12 of 5,000 (issue 19, BENCHMARKS).
     "quick": TrainingConfig(
         steps=12000, curriculum_fraction=0.7, time_margin=0.1, lr=1e-4, lr_schedule="cosine",
         lr_decay_fraction=0.5, lr_final_ratio=0.05, negative_weight=4.0,
-        negative_weight_until=0.7, negative_weight_final=1.5),
+        negative_weight_until=0.7, negative_weight_final=1.5, reach_weight_final=4.0),
     # The DeepReach paper (Sec. V-A): 3 hidden 512-wide layers in DeepReach's count
     # (4 sine layers), 65k points a step, 10k pretraining + 100k curriculum steps,
     # Adam at lr 1e-4 (the paper's text; the released code used 2e-5), the vanilla
@@ -42,7 +47,8 @@ PROFILES: dict[str, TrainingConfig] = {
     "sweep": TrainingConfig(
         points=2000, steps=4000, curriculum_fraction=0.7, time_margin=0.1, lr=1e-4,
         lr_schedule="cosine", lr_decay_fraction=0.5, lr_final_ratio=0.05, negative_weight=4.0,
-        negative_weight_until=0.7, negative_weight_final=1.5, checkpoint_every=1000),
+        negative_weight_until=0.7, negative_weight_final=1.5, reach_weight_final=4.0,
+        checkpoint_every=1000),
 }
 
 

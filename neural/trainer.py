@@ -39,7 +39,7 @@ from .checkpoint import (CHECKPOINT, CONFIG, LOG, LOG_HASH, DamagedFile, append_
 from .config import TrainingConfig
 from .device import keep_freed_memory, resolve_device, torch_threads
 from .forms import ModelSpec, ValueModel, value_and_derivatives
-from .losses import hji_residual, sense, sign_weights, training_loss
+from .losses import hji_residual, sense, step_weights, training_loss
 from .sampling import Sampler
 from .schedule import learning_rate
 from .warm_start import Prior, PriorPool, supervised_step
@@ -251,10 +251,7 @@ class _Run:
         pde_active = self.step >= c.prior_steps + c.pretrain_steps
         x, tau = self.sampler.sample(self.step, self.seed)
         b = self.model.boundary(x) if c.form == "vanilla" else None
-        early = self.step < c.negative_weight_until * c.total_steps
-        negative, positive = sign_weights(
-            self.sense, c.negative_weight if early else c.negative_weight_final,
-            c.avoid_weighting if self.sense == "avoid" else c.reach_weighting)
+        negative, positive = step_weights(c, self.sense, self.step)
 
         def loss_fn(v, dvdt, dvdx):
             return training_loss(self.system, self.problem, c.form, x, tau, v, dvdt, dvdx, b,
