@@ -53,9 +53,10 @@ def test_warm_start_steps_fit_the_prior(tmp_path):
     before = neural.build_model(system, "brt", config, 0)
     result = neural.train(system, config, tmp_path, seed=0, threads=1, prior=prior)
     start, end = _fit_error(before, prior), _fit_error(result.model, prior)
-    # measured: 3.15 -> 0.081 (the prior spans [-0.5, 1.5]); 300 steps of a 2 x 32 net
+    # measured: 3.15 -> 0.081 on one CPU, 0.114 on another (2026-12-20; the prior spans
+    # [-0.5, 1.5]); 300 steps of a 2 x 32 net. Without the warm start the error stays ~3.
     assert end < 0.2 * start, (start, end)
-    assert end < 0.1
+    assert end < 0.15
 
 
 def test_prior_steps_without_a_prior_are_refused(tmp_path):
