@@ -107,7 +107,8 @@ def test_a_reach_problem_keeps_its_late_weight(tmp_path):
 
 
 def test_the_reach_rule_keeps_false_reach_below_the_mirrored_ones(tmp_path):
-    """Measured on four seeds (300 steps): shrink 3.1-6.6 %, grow 7.4-11.3 % false-reach."""
+    """Measured (300 steps, seeds 0 / 1; the test runs seed 0): shrink 5.9 / 2.6 %, grow
+    10.7 / 7.0 % false-reach; at 1,000 steps (seeds 0-2) shrink 2.7-3.0 %, grow 4.0-5.6 %."""
     configured, _ = _closed_form_scores(
         tmp_path, 300, reach_weight_final=1.5,
         reach_weighting=neural.resolve_profile("quick").reach_weighting)
