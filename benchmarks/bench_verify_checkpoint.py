@@ -1,10 +1,11 @@
 """Benchmark: where the time of verifying a 3 x 512 DeepReach checkpoint goes.
 
-No published checkpoint can be downloaded here, so a synthetic one with DeepReach's
-layout and initialisation stands in (the cost of a forward pass and of its input
-gradient does not depend on the weights; how many trajectories stop early does, so
-the rollout time of a trained network differs). Times, with ``--threads`` torch
-threads:
+No published Air3D checkpoint can be downloaded here, so a synthetic one with DeepReach's
+layout and initialisation stands in, or ``--checkpoint PATH``, a DeepReach state dict of
+the same layout (the published ``dubins3dexpertavoidtube`` network is one: 3 x 512 sine,
+inputs (t, x, y, theta)). The cost of a forward pass and of its input gradient does not
+depend on the weights; how many trajectories stop early does, so the rollout time of a
+trained network differs. Times, with ``--threads`` torch threads:
 
 * ``grid``: the network sampled on the ``--grid``**3 nodes at ``--times`` times (what
   ``reachbench run ... --checkpoint`` does before scoring);
@@ -55,6 +56,8 @@ def main(argv=None) -> int:
     p.add_argument("--samples", type=int, default=29_632)
     p.add_argument("--results", type=Path, default=Path("results"))
     p.add_argument("--json", type=Path, default=None)
+    p.add_argument("--checkpoint", type=Path, default=None,
+                   help="a DeepReach 3-D state dict instead of the synthetic one")
     args = p.parse_args(argv)
 
     import neural
@@ -67,15 +70,18 @@ def main(argv=None) -> int:
     from benchmarks.bench_rollouts import reference
 
     system = make_system("air3d")
-    ckpt = args.results / "bench-3x512.pth"
-    ckpt.parent.mkdir(parents=True, exist_ok=True)
-    synthetic_checkpoint(ckpt)
+    ckpt = args.checkpoint
+    if ckpt is None:
+        ckpt = args.results / "bench-3x512.pth"
+        ckpt.parent.mkdir(parents=True, exist_ok=True)
+        synthetic_checkpoint(ckpt)
     model = neural.load_deepreach(ckpt, system)
     nv = NeuralValue(model, threads=args.threads)
     grid = Grid.for_system(system, args.grid)
     times = np.linspace(0.0, system.horizon, args.times)
     out = {"machine": platform.processor() or platform.machine(), "cpus": os.cpu_count(),
-           "threads": args.threads, "load_before": os.getloadavg()[0]}
+           "threads": args.threads, "load_before": os.getloadavg()[0],
+           "checkpoint": str(args.checkpoint or "synthetic")}
     with torch_threads(args.threads):
         started = time.perf_counter()
         nv.on_grid(grid, times)
