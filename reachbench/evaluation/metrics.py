@@ -139,6 +139,8 @@ METRICS: Mapping[str, MetricInfo] = {
     "false_unsafe_pct": MetricInfo("%", "lower", "truly safe states marked unsafe"),
     "iou": MetricInfo("", "higher", "intersection over union of the two BRTs"),
     "brt_volume_pct": MetricInfo("%", "equal", "the solver's BRT volume"),
+    "set_beyond_boundary_pct": MetricInfo(
+        "%", "info", "sampled share in the solver's set but not in the boundary condition's"),
     "nonfinite_values": MetricInfo("count", "lower", "NaN or infinite values on the evaluation set"),
     "nonfinite_pct": MetricInfo("%", "lower", "share of the solver's values that are not finite"),
     "partial_score": MetricInfo(

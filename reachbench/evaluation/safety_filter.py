@@ -205,13 +205,16 @@ def _keep_inputs(inputs, over, record, live, u, act, k) -> None:
 def scenario_study(system, model, *, samples: int, rng: np.random.Generator,
                    duration: float | None = None, dt: float = DEFAULT_DT, margin: float = 0.1,
                    tau: str = "horizon", chunk: int = 100_000,
-                   max_filtered: int = 5_000) -> dict[str, Any]:
+                   max_filtered: int = 5_000, min_feasible: int = 1_000,
+                   max_rounds: int = 10) -> dict[str, Any]:
     """The filter on random scenarios: feasible starts that collide without it.
 
-    Draws ``samples`` states uniformly over the domain, keeps those the model marks
-    feasible (``V(x, T) <= 0``), rolls them out with the nominal controller alone and
-    keeps the ones that collide, then rolls those out filtered. The filtered rollouts
-    (the model's gradient at every step: the costly part in 10-D) take the first
+    Draws ``samples`` states uniformly over the domain, again (at most ``max_rounds``
+    draws in all) while fewer than ``min_feasible`` are marked feasible
+    (``V(x, T) <= 0``): a small feasible set must still give enough scenarios. Keeps
+    the feasible ones, rolls them out with the nominal controller alone and keeps the
+    ones that collide, then rolls those out filtered. The filtered rollouts (the
+    model's gradient at every step: the costly part in 10-D) take the first
     ``max_filtered`` of each set, in draw order (a uniform subsample).
 
     Returns
@@ -225,16 +228,20 @@ def scenario_study(system, model, *, samples: int, rng: np.random.Generator,
     from reachbench.evaluation.rollouts import sample_uniform
 
     duration = system.horizon if duration is None else duration
-    x = sample_uniform(system, samples, rng)
-    values = np.concatenate([np.asarray(model.value(x[i:i + chunk], system.horizon), float)
-                             for i in range(0, samples, chunk)])
-    starts = x[values <= 0]
-    log.info("safety filter: %d of %d sampled states marked feasible", starts.shape[0], samples)
+    found, drawn = [], 0
+    while not drawn or (sum(map(len, found)) < min_feasible and drawn < max_rounds * samples):
+        x = sample_uniform(system, samples, rng)
+        values = np.concatenate([np.asarray(model.value(x[i:i + chunk], system.horizon), float)
+                                 for i in range(0, samples, chunk)])
+        found.append(x[values <= 0])
+        drawn += samples
+    starts = np.concatenate(found)
+    log.info("safety filter: %d of %d sampled states marked feasible", starts.shape[0], drawn)
     nominal = simulate_filtered(system, starts, None, duration=duration, dt=dt)
     bad = starts[nominal.collided][:max_filtered]
     saved = simulate_filtered(system, bad, model, duration=duration, dt=dt, margin=margin, tau=tau)
     every = simulate_filtered(system, starts[:max_filtered], model, duration=duration, dt=dt,
                               margin=margin, tau=tau)
-    return {"sampled": samples, "feasible": int(starts.shape[0]), "margin": margin, "tau": tau,
+    return {"sampled": drawn, "feasible": int(starts.shape[0]), "margin": margin, "tau": tau,
             "nominal": nominal.summary(), "filtered": saved.summary(),
             "filtered_all": every.summary()}

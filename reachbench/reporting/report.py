@@ -43,6 +43,9 @@ DEFINITIONS = [
     "BRT volume error = false-safe + false-unsafe (the DeepReach paper's definition). "
     "IoU = |both BRTs| / |either BRT|.",
     "Band metrics use the nodes with |V_ref| <= band width around the reference BRT boundary.",
+    "Beyond the set at tau=0 (sampled states): the share of the domain in a solver's set "
+    "{V <= 0} but not in the boundary condition's {V(x, 0) <= 0}; near 0 where the true set "
+    "is much larger, the solver learnt its boundary condition and not the game.",
     "Against a bound B (a bound reference): certain errors are states beyond the bound's "
     "error bar e that the solver gets wrong -- inner bound: B < -e but marked safe; outer "
     "bound: B > e but marked inside (V <= 0) -- as a share of the domain and of the "
@@ -113,8 +116,10 @@ def build_report(frame, manifest: Mapping[str, Any], folder: Path) -> Report:
                 unit = " %" if metric.endswith("_pct") else ""
                 rows.append([metric + unit] + [fmt(c) for c in cells])
         rep.blocks.append(Table(headers, rows))
-        vols = [[s, fmt(lookup.get((s, "brt_volume_pct", taus[-1], "")))] for s in solvers]
-        rep.blocks.append(Table(["solver", f"BRT volume % @ tau={taus[-1]}"], vols))
+        vols = [[s] + [fmt(lookup.get((s, m, taus[-1], "")))
+                       for m in ("brt_volume_pct", "set_beyond_boundary_pct")] for s in solvers]
+        rep.blocks.append(Table(["solver", f"BRT volume % @ tau={taus[-1]}",
+                                 "of it beyond the set at tau=0, % of the domain"], vols))
         if ev.get("three_way"):
             rep.blocks.append(Paragraph(
                 "Three-way region: states a solver marks unsafe where the inner bound is above "

@@ -5,6 +5,7 @@ each slab ``|x_i| <= r`` that holds it, so the set lies inside the square
 ``max_i |x_i| <= r + c tau`` (closed form), built from two 1-D grid solves.
 """
 
+import json
 import math
 
 import numpy as np
@@ -135,9 +136,39 @@ def test_a_run_against_a_bound_reports_only_certain_errors(tmp_path, capsys):
     assert got["bound_certain_error_pct"] == 0.0  # a convergent solve is inside the bound
     assert 0 < got["bound_set_pct"] < 100
     assert "mse" not in got  # no value errors against a bound
+    # the reach set grows beyond the target disk, and by what the sampled volume says
+    row = grid[grid.metric == "set_beyond_boundary_pct"].iloc[0]
+    disk = json.loads(row.details)["boundary_set_pct"]
+    assert 0 < got["set_beyond_boundary_pct"] < got["brt_volume_pct"]
+    assert abs(disk + got["set_beyond_boundary_pct"] - got["brt_volume_pct"]) < 1.0
     bars = frame[frame.metric == "reference_error_bar"]
     assert (bars.value > 0).all()
     members = {s for s in frame.solver if s.startswith("slabs/")}
     assert members == {"slabs/x1", "slabs/x2"}
     report = (out / "report.md").read_text()
     assert "certain" in report and "bound_certain_error_pct" in report
+
+
+def test_a_model_that_learnt_only_its_boundary_condition_adds_nothing_beyond_it(tmp_path):
+    """``set_beyond_boundary_pct``: 0 for V = l(x) at every time, the growth otherwise."""
+    import reachbench
+
+    system = make_system("integrator2d")
+
+    def boundary_only(t, x):
+        return system.target(tuple(np.asarray(x, dtype=float).T), np)
+
+    def grown(t, x):  # the disk's radius grown by 0.5 t: a reach set beyond the target
+        return boundary_only(t, x) - 0.5 * np.asarray(t, dtype=float).reshape(-1)
+
+    shares = {}
+    for name, model in (("flat", boundary_only), ("grown", grown)):
+        result = reachbench.verify(model, "integrator2d", reference="slabs", solvers="neural",
+                                   grid=21, times=3, eval_samples=20000, rollout_samples=0,
+                                   out=tmp_path / name, results=tmp_path / "r")
+        m = result.metrics
+        row = m[(m.solver == "neural") & (m.metric == "set_beyond_boundary_pct")].iloc[0]
+        shares[name] = (row.value, json.loads(row.details)["boundary_set_pct"])
+    assert shares["flat"][0] == 0.0
+    assert shares["grown"][0] > 1.0
+    assert shares["flat"][1] == shares["grown"][1] > 0  # the same disk, the same samples

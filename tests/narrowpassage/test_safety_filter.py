@@ -76,10 +76,22 @@ def test_scenario_study_counts(joint, linear_field):
     rng = np.random.default_rng(1)
     # "feasible" = car 1 left of x = -3: a synthetic set, the counts must add up
     field = linear_field(np.eye(10)[0], 3.0)
-    out = scenario_study(joint, field, samples=400, rng=rng, duration=0.5, margin=0.2)
+    out = scenario_study(joint, field, samples=400, rng=rng, duration=0.5, margin=0.2,
+                         min_feasible=0)
     assert out["feasible"] == out["nominal"]["scenarios"] == out["filtered_all"]["scenarios"]
     assert out["filtered"]["scenarios"] == out["nominal"]["collisions"]
-    assert 0 < out["feasible"] < 400
+    assert 0 < out["feasible"] < 400 and out["sampled"] == 400
+
+
+def test_a_small_feasible_set_is_drawn_again_until_it_gives_enough_scenarios(joint,
+                                                                            linear_field):
+    field = linear_field(np.eye(10)[0], 3.0)  # about 5/16 of the draws are feasible
+    out = scenario_study(joint, field, samples=200, rng=np.random.default_rng(2),
+                         duration=0.05, margin=0.2, min_feasible=150)
+    assert out["feasible"] >= 150 and out["sampled"] % 200 == 0 and out["sampled"] > 200
+    capped = scenario_study(joint, field, samples=200, rng=np.random.default_rng(2),
+                            duration=0.05, margin=0.2, min_feasible=10_000, max_rounds=3)
+    assert capped["sampled"] == 600 and capped["feasible"] < 10_000
 
 
 def test_bad_options_are_refused(joint):
