@@ -116,14 +116,6 @@ class FixedEncoding(nn.Module):
         return torch.cat([(tau / self.time_scale).unsqueeze(-1), z], dim=-1)
 
 
-def boundary_function(system, problem: str, x: tuple, xp: Any) -> Any:
-    """``b(x)``: the value at ``tau = 0`` (``l``, or ``max(l, g)`` for a BRAT)."""
-    l = system.target(x, xp)
-    if problem == "brat":
-        return xp.maximum(l, system.obstacle(x, xp))
-    return l
-
-
 class ValueModel(nn.Module):
     """``V(x, tau)`` of one system and problem, in physical units.
 
@@ -163,7 +155,7 @@ class ValueModel(nn.Module):
 
     def boundary(self, x: torch.Tensor) -> torch.Tensor:
         """``b(x)`` for states (N, n)."""
-        b = boundary_function(self.system, self.problem, tuple(x.unbind(-1)), torch)
+        b = self.system.boundary_value(tuple(x.unbind(-1)), self.problem, torch)
         return torch.as_tensor(b, dtype=x.dtype, device=x.device).expand(x.shape[:-1])
 
     def head(self, x: torch.Tensor, tau: torch.Tensor, out: torch.Tensor) -> torch.Tensor:

@@ -157,7 +157,9 @@ def _sampled_volumes(ctx, evaluation_set, horizon: float) -> None:
     states = evaluation_set.states(ctx.system)
     # the set at tau = 0: a set that adds nothing to it learnt the boundary condition only
     problem = ctx.request.options.get("problem") or ctx.system.default_problem
-    initial = _boundary_values(ctx.system, problem, states) <= 0
+    x = tuple(np.asarray(states, dtype=float).T)
+    initial = np.broadcast_to(ctx.system.boundary_value(x, problem, np), states.shape[:-1]) <= 0
+    share0 = 100.0 * float(np.mean(initial))
     for name, model in ctx.models.items():
         v = np.asarray(model.value(states, horizon), dtype=float)
         k, n = int(np.sum(v <= 0)), int(np.sum(np.isfinite(v)))
@@ -166,23 +168,13 @@ def _sampled_volumes(ctx, evaluation_set, horizon: float) -> None:
             ctx.add_metric(name, "brt_volume_pct", 100.0 * k / n if n else float("nan"), "%",
                            tau=horizon, details=canonical_json({
                                "states": n, "set": "samples", "ci95_pct": [100 * lo, 100 * hi]}))
-        beyond = int(np.sum((v <= 0) & ~initial))
-        share0 = 100.0 * float(np.mean(initial))
-        ctx.add_metric(name, "set_beyond_boundary_pct", 100.0 * beyond / n if n else float("nan"),
-                       "%", tau=horizon,
+        beyond = 100.0 * int(np.sum((v <= 0) & ~initial)) / n if n else float("nan")
+        ctx.add_metric(name, "set_beyond_boundary_pct", beyond, "%", tau=horizon,
                        details=canonical_json({"states": n, "boundary_set_pct": share0}))
-        ctx.note(f"{name}: its set at tau={horizon:g} holds {100.0 * k / max(n, 1):.3g} % of "
-                 f"the sampled domain, {100.0 * beyond / max(n, 1):.3g} % beyond the boundary "
-                 f"condition's set ({share0:.3g} % at tau=0)")
-
-
-def _boundary_values(system, problem: str, states: np.ndarray) -> np.ndarray:
-    """``b(x)``, the value at ``tau = 0``: ``l``, or ``max(l, g)`` for a BRAT."""
-    x = tuple(np.asarray(states, dtype=float).T)
-    b = np.asarray(system.target(x, np), dtype=float)
-    if problem == "brat":
-        b = np.maximum(b, np.asarray(system.obstacle(x, np), dtype=float))
-    return np.broadcast_to(b, states.shape[:-1])
+        if n:  # no line from values that are all non-finite
+            ctx.note(f"{name}: its set at tau={horizon:g} holds {100.0 * k / n:.3g} % of the "
+                     f"sampled domain, {beyond:.3g} % beyond the boundary condition's set "
+                     f"({share0:.3g} % at tau=0)")
 
 
 def _score_bound(ctx, reference, bound_model, others, evaluation_set, times, keys,

@@ -143,6 +143,11 @@ class AbstractSystem(abc.ABC):
         """``g(x)`` for reach-avoid problems: positive inside the obstacle."""
         raise NotImplementedError(f"system {self.name!r} has no obstacle")
 
+    def boundary_value(self, x: Components, problem: str, xp: Any) -> Any:
+        """``b(x)``, the value at ``tau = 0``: ``l``, or ``max(l, g)`` for a BRAT."""
+        l = self.target(x, xp)
+        return xp.maximum(l, self.obstacle(x, xp)) if problem == "brat" else l
+
     def projections(self) -> dict[str, Any]:
         """Exact reductions onto lower-dimensional systems, by name
         (:class:`reachbench.core.projection.Projection`); none by default."""

@@ -249,10 +249,7 @@ def _build_classes():
         def boundary(self, x):
             """``b(x)`` for states (N, n): ``l``, or ``max(l, g)`` for a BRAT (the boundary
             condition the runner checks every loaded model against)."""
-            xs = tuple(x.unbind(-1))
-            b = self.system.target(xs, torch)
-            if self.problem == "brat":
-                b = torch.maximum(torch.as_tensor(b), self.system.obstacle(xs, torch))
+            b = self.system.boundary_value(tuple(x.unbind(-1)), self.problem, torch)
             return torch.as_tensor(b, dtype=x.dtype, device=x.device).expand(x.shape[:-1])
 
         def check(self, states: np.ndarray, horizon: float) -> None:
