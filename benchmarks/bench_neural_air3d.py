@@ -49,7 +49,7 @@ def ground_truth(system, grid, results: Path):
 
 def scores(reference: np.ndarray, approx: np.ndarray) -> dict:
     """MSE and BRT volume errors, the definitions every run report uses."""
-    from reachbench.evaluation.metrics import brt_errors, value_errors
+    from reachbench.evaluation.scoring.metrics import brt_errors, value_errors
 
     return {**value_errors(reference, approx), **brt_errors(reference, approx)}
 

@@ -54,7 +54,7 @@ def ground_truth(system, grid, results: Path):
 
 def reach_scores(reference: np.ndarray, approx: np.ndarray) -> dict:
     """MSE and the volume errors named for a reach problem (% of the domain)."""
-    from reachbench.evaluation.metrics import brt_errors, value_errors
+    from reachbench.evaluation.scoring.metrics import brt_errors, value_errors
 
     v, b = value_errors(reference, approx), brt_errors(reference, approx)
     # brt_errors names the sides for avoid: its false-unsafe (marked in the set, truly
@@ -75,7 +75,7 @@ def rollouts(nv, system, n: int, dt: float, seed: int, truth=None) -> dict:
     """
     from scipy.stats import beta
 
-    from reachbench.evaluation.rollouts import simulate
+    from reachbench.evaluation.rollouts.simulation import simulate
 
     rng = np.random.default_rng(seed)
     lo, hi = np.array(system.domain.lo), np.array(system.domain.hi)

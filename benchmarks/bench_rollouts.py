@@ -58,7 +58,7 @@ def main(argv=None) -> int:
 
     import numba
 
-    from reachbench.evaluation.rollouts import sample_marked_safe, simulate
+    from reachbench.evaluation.rollouts.simulation import sample_marked_safe, simulate
 
     system, vf = reference(args.grid, args.accuracy, args.times, args.results)
     rng = np.random.default_rng(args.seed)

@@ -2,8 +2,8 @@
 
 Rolls out the same uniform Air3D states with a synthetic ``depth x width`` sine network
 (steering and playing the disturbance; the cost does not depend on the weights) with
-:func:`reachbench.evaluation.rollouts.simulate` in this process, then with
-:class:`reachbench.evaluation.distributed.RolloutPool` on ``--workers`` local worker
+:func:`reachbench.evaluation.rollouts.simulation.simulate` in this process, then with
+:class:`reachbench.evaluation.distributed.pool.RolloutPool` on ``--workers`` local worker
 processes: once cold (the cluster's start and the shipping of the weights included,
 what ``reachbench run --rollout-workers N`` pays) and once warm. Checks that every
 outcome is the same, and prints one JSON object with ``uptime``'s load before and after::
@@ -44,8 +44,8 @@ def main() -> None:
     from neural.forms import ModelSpec, ValueModel
     from neural.inference import NeuralValue
     from reachbench import make_system
-    from reachbench.evaluation.distributed import RolloutPool
-    from reachbench.evaluation.rollouts import sample_uniform, simulate
+    from reachbench.evaluation.distributed.pool import RolloutPool
+    from reachbench.evaluation.rollouts.simulation import sample_uniform, simulate
 
     torch.manual_seed(0)
     torch.set_num_threads(1)

@@ -3,7 +3,7 @@
 For each case: the grid reference (WENO5, ``very_high``) and its two coarse solves
 (about 2/3 and 4/9 of the nodes per axis, as ``--reference-check`` makes them, all
 cached under ``--results``), the estimate of
-:func:`reachbench.evaluation.zero_level.zero_level_error` at τ = T, and the truth:
+:func:`reachbench.evaluation.resolution.zero_level.zero_level_error` at τ = T, and the truth:
 
 * closed forms (integrator1d/2d, advection2d, reachavoid1d): ``|V_h - V|`` at the
   reference's own zero-level points (surface-weighted RMS, and the maximum);
@@ -57,7 +57,7 @@ def _levels(store, system, n, problem, settings, times):
 
 
 def _estimate(fine, coarse):
-    from reachbench.evaluation.reference_error import estimate_reference_error
+    from reachbench.evaluation.resolution.reference_error import estimate_reference_error
 
     return estimate_reference_error(fine, coarse)
 
@@ -66,7 +66,7 @@ def closed_form_rows(store, threads):
     """One row per closed-form case: the truth at the reference's zero-level points."""
     import gridsolver as gs
     from reachbench import make_system
-    from reachbench.evaluation.zero_level import lagrange_at, zero_level_points
+    from reachbench.evaluation.resolution.zero_level import lagrange_at, zero_level_points
 
     rows = []
     for name, problem, n, kw in CLOSED_FORMS:

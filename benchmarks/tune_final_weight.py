@@ -96,8 +96,8 @@ class _ClampedGradient:
 
 
 def _rollouts(system, controller, reference, n: int, horizon: float) -> dict:
-    from reachbench.evaluation.rollouts import sample_marked_safe, simulate
-    from reachbench.evaluation.statistics import clopper_pearson_upper
+    from reachbench.evaluation.rollouts.simulation import sample_marked_safe, simulate
+    from reachbench.evaluation.certify.statistics import clopper_pearson_upper
 
     x0, _, _ = sample_marked_safe(system, controller, n, horizon, np.random.default_rng(0))
     res = simulate(system, x0, controller, reference, horizon=horizon, dt=0.0025,

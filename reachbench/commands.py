@@ -166,7 +166,7 @@ def cmd_check(args) -> int:
 # -- compare -------------------------------------------------------------------------------------
 def compare_runs(a, b) -> list[dict[str, Any]]:
     """Side-by-side rows of two metric frames (outer join on the metric key)."""
-    from reachbench.evaluation.metrics import metric_info
+    from reachbench.evaluation.scoring.metrics import metric_info
     from reachbench.reporting.tables import key_label, row_key
 
     va = {row_key(r): (float(r["value"]), r.get("unit")) for r in a.to_dict("records")}

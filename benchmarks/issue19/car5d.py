@@ -5,7 +5,7 @@ import gridsolver
 from gridsolver.memory import estimate_bytes
 from reachbench.core.grid import Grid
 from reachbench.core.systems import make_system
-from reachbench.evaluation.reference_error import estimate_reference_error
+from reachbench.evaluation.resolution.reference_error import estimate_reference_error
 car = make_system("car5d")
 settings = gridsolver.SolverSettings.with_accuracy("very_high", dtype="float32")
 out = {"load_start": os.getloadavg()}

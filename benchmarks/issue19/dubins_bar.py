@@ -4,7 +4,7 @@ from reachbench.core.grid import Grid
 from reachbench.core.systems import make_system
 from reachbench.harness.runners.grid import cached_solve
 from reachbench.harness.store import ResultStore
-from reachbench.evaluation.reference_error import estimate_reference_error
+from reachbench.evaluation.resolution.reference_error import estimate_reference_error
 system = make_system("dubins3d", {"set_mode": "reach"})
 st = gridsolver.SolverSettings.with_accuracy("very_high")
 store = ResultStore(Path("results/cache"))

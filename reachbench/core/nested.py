@@ -4,7 +4,7 @@ A rollout leaves the domain box; from there the worst-case disturbance needs a v
 function that still knows the game. :class:`NestedValue` answers with the fine
 (reference) solution well inside its box and with a solve on a larger box elsewhere,
 so that a trajectory is only *unverified* when it leaves the larger box too
-(:mod:`reachbench.evaluation.outcomes`).
+(:mod:`reachbench.evaluation.rollouts.outcomes`).
 """
 
 from __future__ import annotations

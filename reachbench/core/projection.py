@@ -96,7 +96,7 @@ class ProjectedValue:
         """States whose image leaves the low grid's box along a non-periodic axis.
 
         There the low value rests on extrapolated nodes: rollouts treat a verdict
-        reached at such a state as unverified (:mod:`reachbench.evaluation.outcomes`).
+        reached at such a state as unverified (:mod:`reachbench.evaluation.rollouts.outcomes`).
         """
         x = np.asarray(x, dtype=np.float64)
         out = np.zeros(x.shape[0], dtype=bool)

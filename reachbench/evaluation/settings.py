@@ -10,13 +10,13 @@ from typing import Any
 
 from reachbench.core.errors import UsageError
 from reachbench.core.seeds import check_seed
-from reachbench.evaluation.sets import MAX_SAMPLES as MAX_EVAL_SAMPLES
+from reachbench.evaluation.scoring.sets import MAX_SAMPLES as MAX_EVAL_SAMPLES
 
 SAMPLINGS = ("safe", "uniform")
 DISTURBANCES = ("reference", "own", "both")
 #: rounds: Lin & Bansal 2023 (the default: a rate within the recovered set, as the
 #: violation metrics are); one-pass: Lin & Bansal 2024 (a share of the whole domain,
-#: one uniform sample; every problem). See reachbench.evaluation.statistics.
+#: one uniform sample; every problem). See reachbench.evaluation.certify.statistics.
 DELTA_METHODS = ("rounds", "one-pass")
 #: Rollouts per solver and round: 10 M Air3D rollouts hold ~2 GB and take hours on a CPU.
 MAX_SAMPLES = 10_000_000
@@ -230,7 +230,7 @@ class EvaluationSettings:
 
     def check_horizon(self, horizon: float) -> None:
         """Raise :class:`UsageError` unless ``horizon / dt`` is a whole number."""
-        from reachbench.evaluation.rollouts import step_count
+        from reachbench.evaluation.rollouts.simulation import step_count
 
         try:
             step_count(horizon, self.dt)
@@ -240,7 +240,7 @@ class EvaluationSettings:
 
     @property
     def scenario_size(self) -> int:
-        from reachbench.evaluation.statistics import scenario_sample_size
+        from reachbench.evaluation.certify.statistics import scenario_sample_size
 
         return scenario_sample_size(self.epsilon, self.beta)
 
@@ -250,8 +250,8 @@ class EvaluationSettings:
 
 def _certify(base: dict[str, Any], options: Mapping[str, Any]) -> float:
     """The eps that ``(N, beta, k)`` certify (the one pass with k fixed beforehand)."""
-    from reachbench.evaluation.conformal import certified_epsilon
-    from reachbench.evaluation.statistics import one_pass_sample_size
+    from reachbench.evaluation.certify.conformal import certified_epsilon
+    from reachbench.evaluation.certify.statistics import one_pass_sample_size
 
     if options.get("rollout_epsilon") is not None:
         raise UsageError(f"--rollout-epsilon {options['rollout_epsilon']!r} with --outliers: "
@@ -288,7 +288,7 @@ def _preset(name: str, options: Mapping[str, Any]) -> dict[str, Any]:
 
 def validate_options(request) -> None:
     """Reject bad evaluation options before any solver runs (for ``cmd_run``)."""
-    from reachbench.evaluation.distributed import check_options
+    from reachbench.evaluation.distributed.pool import check_options
 
     settings = EvaluationSettings.from_options(request.options)
     check_options(request.options, request.system)  # --scheduler / --rollout-workers
@@ -306,10 +306,10 @@ def rollouts_supported(system, options: Mapping[str, Any]) -> str | None:
     """``None`` when rollouts apply to this problem, else the reason they do not.
 
     Avoid BRTs, reach BRTs and BRSs and (reach-avoid) BRATs have a rollout criterion
-    (:mod:`reachbench.evaluation.outcomes`); an avoid BRS, whose claim concerns the
+    (:mod:`reachbench.evaluation.rollouts.outcomes`); an avoid BRS, whose claim concerns the
     time ``T`` alone, has none.
     """
-    from reachbench.evaluation.outcomes import problem_sense
+    from reachbench.evaluation.rollouts.outcomes import problem_sense
 
     try:
         problem_sense(system, options.get("problem"))

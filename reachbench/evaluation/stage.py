@@ -6,12 +6,12 @@ its safety controller.
 ``ctx.models``. It adds, per solver:
 
 * the count of its non-finite values on the evaluation set, and a refusal to score it
-  if it has any (:func:`reachbench.evaluation.finite.check_finite`);
-* value errors (:func:`reachbench.evaluation.metrics.value_errors`) on the run's grid at
+  if it has any (:func:`reachbench.evaluation.scoring.finite.check_finite`);
+* value errors (:func:`reachbench.evaluation.scoring.metrics.value_errors`) on the run's grid at
   the chosen times, on the whole domain and on the band ``|V_ref| <= band_width``;
-* BRT errors (:func:`reachbench.evaluation.metrics.brt_errors`) at the same times;
+* BRT errors (:func:`reachbench.evaluation.scoring.metrics.brt_errors`) at the same times;
 * rollout verification of the solver's safety controller and the delta-level
-  recovery (:func:`reachbench.evaluation.verify.verify_solver`).
+  recovery (:func:`reachbench.evaluation.certify.controller.verify_solver`).
 
 The reference is the run's ``spec.reference`` when it ran; without one only the
 rollouts (with each solver's own disturbance) are computed. Figures and reports
@@ -27,11 +27,11 @@ from typing import Any
 import numpy as np
 
 from reachbench.core.hashing import canonical_json
-from reachbench.evaluation.finite import check_finite
-from reachbench.evaluation.scoring import score_samples, score_values
-from reachbench.evaluation.sets import choose
+from reachbench.evaluation.scoring.finite import check_finite
+from reachbench.evaluation.scoring.values import score_samples, score_values
+from reachbench.evaluation.scoring.sets import choose
 from reachbench.evaluation.settings import EvaluationSettings, rollouts_supported, validate_options
-from reachbench.evaluation.verify import verify_solver
+from reachbench.evaluation.certify.controller import verify_solver
 from reachbench.harness.run import Stage
 
 log = logging.getLogger(__name__)
@@ -88,7 +88,7 @@ def evaluate_run(ctx) -> None:
                                     for f in _reference_error(ctx, k, times, estimates)]
     reason = rollouts_supported(ctx.system, ctx.request.options)
     if plan is not None and plan.kind == "bounds" and settings.rollouts and not reason:
-        from reachbench.evaluation.three_way import evaluate_three_way
+        from reachbench.evaluation.studies.three_way import evaluate_three_way
 
         three_way = evaluate_three_way(ctx, horizon, seed=settings.seed, dt=settings.dt)
         if three_way is not None:
@@ -123,7 +123,7 @@ def _disturbances(choice: str, is_reference: bool, have_reference: bool) -> list
 def _safety_filter(ctx, info, settings, reference) -> None:
     """The least-restrictive filter of each solver on random scenarios (systems with a
     nominal controller): collisions without and with it, goals reached, interventions."""
-    from reachbench.evaluation.safety_filter import scenario_study
+    from reachbench.evaluation.studies.safety_filter import scenario_study
 
     info["filter_margin"] = settings.filter_margin
     studies = info.setdefault("safety_filter", {})
@@ -152,7 +152,7 @@ def _safety_filter(ctx, info, settings, reference) -> None:
 def _sampled_volumes(ctx, evaluation_set, horizon: float) -> None:
     """``brt_volume_pct`` of every model without grid values, from the sampled set, and
     every model's ``set_beyond_boundary_pct``."""
-    from reachbench.evaluation.sets import share_interval
+    from reachbench.evaluation.scoring.sets import share_interval
 
     states = evaluation_set.states(ctx.system)
     # the set at tau = 0: a set that adds nothing to it learnt the boundary condition only
@@ -180,7 +180,7 @@ def _sampled_volumes(ctx, evaluation_set, horizon: float) -> None:
 def _score_bound(ctx, reference, bound_model, others, evaluation_set, times, keys,
                  estimates) -> None:
     """Certain-error metrics against a bound, beyond the bound's own error bar."""
-    from reachbench.evaluation.bound_scoring import error_bar, score_bound
+    from reachbench.evaluation.scoring.bounds import error_bar, score_bound
 
     bars = {}
     for tau in times:
@@ -197,7 +197,7 @@ def _score_bound(ctx, reference, bound_model, others, evaluation_set, times, key
 
 def _estimates(ctx, keys, times, band_width: float) -> dict:
     """``{(key, tau): ReferenceUncertainty}`` of every checked reference (or bound member)."""
-    from reachbench.evaluation.reference_error import estimate_reference_error
+    from reachbench.evaluation.resolution.reference_error import estimate_reference_error
 
     return {(key, tau): estimate_reference_error(
                 ctx.values.get(key) or ctx.low_values[key], ctx.reference_checks[key],
@@ -210,7 +210,7 @@ def _reference_error(ctx, reference: str, times, estimates) -> list[dict[str, An
     cannot resolve."""
     from dataclasses import asdict
 
-    from reachbench.evaluation.reference_error import below_resolution
+    from reachbench.evaluation.resolution.reference_error import below_resolution
 
     flags = []
     for tau in times:

@@ -52,17 +52,17 @@ DEFAULT_OPTIONS: Mapping[str, Any] = MappingProxyType({
     # a rollout's disturbance field covers this many times the domain's width, so that
     # trajectories leaving the domain stay verified (reachbench.harness.runners.grid)
     "rollout_box": 2.0,
-    # the rollouts split over dask workers (reachbench.evaluation.distributed): an existing
+    # the rollouts split over dask workers (reachbench.evaluation.distributed.pool): an existing
     # scheduler's address, or local worker processes; neither: in the run's own process
     "rollout_scheduler": None, "rollout_workers": None,
     # the least-restrictive safety filter of systems with a nominal controller
-    # (reachbench.evaluation.safety_filter): override the nominal input once V > -margin
+    # (reachbench.evaluation.studies.safety_filter): override the nominal input once V > -margin
     "filter_margin": 0.1,
     # a paper's verification protocol and its inputs (reachbench.evaluation.settings.PRESETS)
     "verification": None, "outliers": None, "volume_samples": None, "mass_samples": None,
     # the reference (reachbench.harness.references)
     "reference": None, "reference_grid": None, "reference_check": "auto",
-    # score a solver with non-finite values on its finite part (reachbench.evaluation.finite)
+    # score a solver with non-finite values on its finite part (reachbench.evaluation.scoring.finite)
     "score_finite_part": False,
     # a training's steps x points limit (reachbench.harness.runners.training_size)
     "max_point_steps": None,

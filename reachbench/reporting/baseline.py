@@ -34,7 +34,7 @@ def default_tolerance(metric: str, value: float, trained: bool) -> tuple[str, fl
     check fails: the check catches broken training or metrics, not noise. Rollout
     counts get slack for the few states whose bang-bang inputs flip on rounding.
     """
-    from reachbench.evaluation.metrics import metric_info
+    from reachbench.evaluation.scoring.metrics import metric_info
 
     info = metric_info(metric)
     better = info.better if info else "equal"
@@ -158,7 +158,7 @@ def updated_baseline(run_frame, old=None, trained=None):
     """
     import pandas as pd
 
-    from reachbench.evaluation.metrics import metric_info
+    from reachbench.evaluation.scoring.metrics import metric_info
     from reachbench.reporting.tables import row_key
 
     keep = {}

@@ -21,9 +21,9 @@ from typing import Any
 import numpy as np
 
 from reachbench.core.systems.collision9d import EVADER_1, EVADER_2, PURSUER, VALIDATION_SLICE
-from reachbench.evaluation.rollouts import DEFAULT_DT, simulate
-from reachbench.evaluation.recentring import recentred
-from reachbench.evaluation.three_way import region_mask
+from reachbench.evaluation.rollouts.simulation import DEFAULT_DT, simulate
+from reachbench.evaluation.rollouts.recentring import recentred
+from reachbench.evaluation.studies.three_way import region_mask
 from reachbench.reporting.plotting import _pyplot, save_figure
 
 log = logging.getLogger(__name__)

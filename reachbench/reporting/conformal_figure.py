@@ -3,7 +3,7 @@ report's section on verification in the papers' own terms.
 
 For every solver rolled out under ``--verification l4dc2024`` the evaluation saved the
 curve ``k = 0 .. K`` (``outlier_curves/<solver>-<disturbance>.npz``, see
-:mod:`reachbench.evaluation.conformal`): the certified ``eps`` and the volume claimed at
+:mod:`reachbench.evaluation.certify.conformal`): the certified ``eps`` and the volume claimed at
 the level that keeps at most ``k`` of the sample's violators. The figure draws volume
 against ``eps`` with ``k`` marked, as their Fig. 2 does.
 """
@@ -40,7 +40,7 @@ def run_figures(folder, system, models, reference, manifest) -> list[dict[str, s
     The same signature as the other case-study figures
     (:func:`reachbench.reporting.stage.report_run` calls it).
     """
-    from reachbench.evaluation.protocols import CURVES
+    from reachbench.evaluation.certify.protocols import CURVES
 
     out = []
     for path in sorted((Path(folder) / CURVES).glob("*.npz")):

@@ -5,7 +5,7 @@ heading east, car 2 at ``(6, 1.4)`` heading west, both at 4 m/s):
 
 * left: the nominal controllers alone (lane keeping, car 1 nudging round the
   stranded car): the cars collide;
-* middle: both cars filtered (:func:`~reachbench.evaluation.safety_filter.simulate_filtered`):
+* middle: both cars filtered (:func:`~reachbench.evaluation.studies.safety_filter.simulate_filtered`):
   the value's optimal input takes over near the boundary of the feasible set;
 * right: car 2's nominal lane nearer the centre line (``y = 0.9``) and car 1
   committed to its middle-panel path (it replays those inputs, unfiltered): only
@@ -26,8 +26,8 @@ from typing import Any
 import numpy as np
 
 from reachbench.core.systems.narrow_passage import GOALS
-from reachbench.evaluation.rollouts import DEFAULT_DT
-from reachbench.evaluation.safety_filter import simulate_filtered
+from reachbench.evaluation.rollouts.simulation import DEFAULT_DT
+from reachbench.evaluation.studies.safety_filter import simulate_filtered
 from reachbench.reporting.plotting import _pyplot, save_figure
 
 log = logging.getLogger(__name__)
@@ -43,7 +43,7 @@ CAR_COLOURS = {1: ("white", "black"), 2: ("tab:orange", "saddlebrown")}
 def fig4_rollouts(system, model, *, duration: float | None = None, dt: float = DEFAULT_DT,
                   margin: float = 0.1) -> dict[str, Any]:
     """The three scenarios of Fig. 4: ``{"nominal", "filtered", "committed"}`` results
-    (:class:`~reachbench.evaluation.safety_filter.FilterResult`, trajectory 0 recorded)
+    (:class:`~reachbench.evaluation.studies.safety_filter.FilterResult`, trajectory 0 recorded)
     and the nominal-only paths of the right panel (``"committed_nominal"``)."""
     duration = system.horizon if duration is None else duration
     x0 = np.array([START], dtype=float)

@@ -21,7 +21,7 @@ from reachbench.core.errors import UsageError
 from reachbench.core.io import write_text
 from reachbench.reporting.blocks import (Bullets, Figure, Heading, Paragraph, Report,  # noqa: F401
                                          Table, fmt, to_html, to_markdown)
-from reachbench.evaluation.verify import TERMS
+from reachbench.evaluation.certify.controller import TERMS
 from reachbench.reporting.conformal_figure import protocol_section
 from reachbench.reporting.rollout_report import rollout_section
 
@@ -155,7 +155,7 @@ def build_report(frame, manifest: Mapping[str, Any], folder: Path) -> Report:
 
 
 def _nonfinite(ev) -> str:
-    """The line on non-finite values (``evaluation.finite``); empty when every value is finite."""
+    """The line on non-finite values (``evaluation.scoring.finite``); empty when every value is finite."""
     counts = ev.get("nonfinite") or {}
     bad = {n: c for n, c in counts.items() if c.get("nonfinite")}
     if not bad:

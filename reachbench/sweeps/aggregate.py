@@ -80,7 +80,7 @@ def summary(rows, spec: SweepSpec) -> list[dict[str, Any]]:
     over the best group's mean for that metric and solver (lower is better, except for
     metrics that are better higher, where the ratio is best / mean).
     """
-    from reachbench.evaluation.metrics import metric_info
+    from reachbench.evaluation.scoring.metrics import metric_info
 
     groups = list(spec.groups)
     out = []

@@ -87,7 +87,7 @@ def _connect(scheduler: str | None, workers: int | None):
                              "with `dask scheduler` and `dask worker ADDRESS`") from None
     import dask
 
-    from reachbench.evaluation.distributed import worker_environ
+    from reachbench.evaluation.distributed.pool import worker_environ
 
     n = workers or default_workers()
     # ":0": a free port for the scheduler's HTTP routes (None still binds 8787, which a

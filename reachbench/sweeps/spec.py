@@ -238,7 +238,7 @@ def _check_option(path: Path, table: str, key: str, value: Any) -> None:
 
 
 def _check_metrics(path: Path, metrics: list[str]) -> None:
-    from reachbench.evaluation.metrics import METRICS, metric_info
+    from reachbench.evaluation.scoring.metrics import METRICS, metric_info
 
     for m in metrics:
         if metric_info(m) is None:

@@ -344,7 +344,7 @@ def grid_values(vf, points: np.ndarray, tau: float | None = None):
 
     4-point Lagrange interpolation of the values and of their central differences.
     """
-    from reachbench.evaluation.zero_level import _gradient, lagrange_at
+    from reachbench.evaluation.resolution.zero_level import _gradient, lagrange_at
 
     values = vf.at(vf.horizon if tau is None else tau)
     v = lagrange_at(values, vf.grid, points)

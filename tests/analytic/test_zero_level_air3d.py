@@ -22,7 +22,7 @@ import pytest
 import air3d_barrier as ab
 import gridsolver as gs
 from reachbench import Grid, make_system
-from reachbench.evaluation.reference_error import estimate_reference_error
+from reachbench.evaluation.resolution.reference_error import estimate_reference_error
 from reachbench.harness.runners.grid import cached_solve, coarse_solutions
 from reachbench.harness.store import ResultStore
 

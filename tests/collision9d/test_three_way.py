@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from reachbench.core.systems import make_system
-from reachbench.evaluation.three_way import (CAVEAT, METRICS, evaluate_three_way,
+from reachbench.evaluation.studies.three_way import (CAVEAT, METRICS, evaluate_three_way,
                                              region_mask, roll_out_both, three_way_region)
 from reachbench.harness.reference_plan import ReferencePlan
 
@@ -134,7 +134,7 @@ def test_the_stage_hook_writes_the_metrics_and_the_caveat(game, bound_value, tmp
     assert summary["error_bar"] == 0.02 and set(summary["solvers"]) == {"net"}
     written = {r["metric"] for r in ctx.rows if r["solver"] == "net"}
     assert written == set(METRICS)
-    from reachbench.evaluation.metrics import METRICS as REGISTRY
+    from reachbench.evaluation.scoring.metrics import METRICS as REGISTRY
     for r in ctx.rows:  # every one described once, in the registry, with the unit written
         if r["solver"] == "net":
             assert REGISTRY[r["metric"]].unit == r["unit"], r["metric"]

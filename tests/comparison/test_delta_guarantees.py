@@ -23,7 +23,7 @@ import numpy as np
 import pytest
 from scipy.stats import binom
 
-from reachbench.evaluation.statistics import (DEFAULT_DELTA_METHOD, DELTA_METHODS, OnePassDelta,
+from reachbench.evaluation.certify.statistics import (DEFAULT_DELTA_METHOD, DELTA_METHODS, OnePassDelta,
                                               describe_delta, one_pass_delta, one_pass_epsilon,
                                               one_pass_failure_bound, one_pass_outliers,
                                               one_pass_sample_size, recover_delta,

@@ -12,8 +12,8 @@ import pytest
 
 from conftest import exact_vf
 from reachbench import ValueFunction
-from reachbench.evaluation.rollouts import sample_marked_safe, simulate
-from reachbench.evaluation.statistics import recover_delta
+from reachbench.evaluation.rollouts.simulation import sample_marked_safe, simulate
+from reachbench.evaluation.certify.statistics import recover_delta
 
 
 def test_delta_recovery_finds_the_optimism_of_a_too_small_brt(losing_integrator):

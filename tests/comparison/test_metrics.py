@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from reachbench.evaluation.metrics import METRICS, boundary_band, brt_errors, value_errors
+from reachbench.evaluation.scoring.metrics import METRICS, boundary_band, brt_errors, value_errors
 
 
 def test_value_errors_known_answer():

@@ -85,7 +85,7 @@ def test_a_6d_grid_solve_agrees_with_the_projected_air3d(air3d_value):
 
 def test_scores_on_samples_equal_scores_on_nodes_at_the_nodes(tmp_path):
     """Sampling the grid's own nodes reproduces the node metrics exactly."""
-    from reachbench.evaluation.scoring import score_samples, score_values
+    from reachbench.evaluation.scoring.values import score_samples, score_values
     from reachbench.harness.context import RunContext
     from reachbench.harness.spec import RunSpec
 

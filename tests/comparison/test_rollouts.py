@@ -5,7 +5,7 @@ import pytest
 
 from conftest import exact_vf
 from reachbench import Grid, ValueFunction, make_system
-from reachbench.evaluation.rollouts import (GridGradient, outside_domain, sample_marked_safe, sample_uniform,
+from reachbench.evaluation.rollouts.simulation import (GridGradient, outside_domain, sample_marked_safe, sample_uniform,
                                  simulate, step_count)
 
 

@@ -15,12 +15,12 @@ from reachbench.core.bounds import BoundValue
 from reachbench.core.errors import UsageError
 from reachbench.core.nested import NestedValue
 from reachbench.core.projection import ProjectedValue
-from reachbench.evaluation import distributed
-from reachbench.evaluation.distributed import RolloutPool, check_options, merge
-from reachbench.evaluation.rollouts import sample_uniform, simulate
+from reachbench.evaluation.distributed import pool as distributed
+from reachbench.evaluation.distributed.pool import RolloutPool, check_options, merge
+from reachbench.evaluation.rollouts.simulation import sample_uniform, simulate
 from reachbench.evaluation.settings import EvaluationSettings
-from reachbench.evaluation.shipping import pack, unpack
-from reachbench.evaluation.verify import verify_solver
+from reachbench.evaluation.distributed.shipping import pack, unpack
+from reachbench.evaluation.certify.controller import verify_solver
 
 pytest.importorskip("distributed")
 
@@ -167,7 +167,7 @@ def test_the_fields_travel_as_plain_data_and_come_back_the_same():
 def test_the_pairwise_bound_of_the_9d_game_travels_recentred():
     """multivehicle9d's reference: a recentred bound over the pairs' projections."""
     from reachbench import Grid
-    from reachbench.evaluation.recentring import Recentred, recentred
+    from reachbench.evaluation.rollouts.recentring import Recentred, recentred
 
     system = make_system("multivehicle9d")
     bound = system.bounds()["pairwise"]

@@ -18,10 +18,10 @@ import gridsolver as gs
 from conftest import exact_vf
 from reachbench import Grid, ValueFunction, make_system
 from reachbench.core.systems import Integrator1D
-from reachbench.evaluation.rollouts import sample_marked, sample_uniform, simulate
+from reachbench.evaluation.rollouts.simulation import sample_marked, sample_uniform, simulate
 from reachbench.evaluation.settings import EvaluationSettings, rollouts_supported
-from reachbench.evaluation.statistics import recover_delta
-from reachbench.evaluation.verify import verify_solver
+from reachbench.evaluation.certify.statistics import recover_delta
+from reachbench.evaluation.certify.controller import verify_solver
 
 
 def shifted(vf, by):
@@ -360,7 +360,7 @@ def test_unverified_rollouts_are_reported_and_bounded_apart(tmp_path, small_box)
 def test_without_a_disturbance_leaving_the_box_is_recorded_but_never_unverified(air3d):
     """No field plays a worst case for car5d (both inputs are controls): a rollout is the
     closed loop itself wherever it goes. Air3D's pursuer field is trusted in its box only."""
-    from reachbench.evaluation.outcomes import Rules, Tracker
+    from reachbench.evaluation.rollouts.outcomes import Rules, Tracker
 
     car = make_system("car5d")
     assert car.disturbance_box.dim == 0

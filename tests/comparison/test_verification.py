@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from reachbench.evaluation.statistics import (clopper_pearson_lower, clopper_pearson_upper,
+from reachbench.evaluation.certify.statistics import (clopper_pearson_lower, clopper_pearson_upper,
                                      recover_delta, scenario_sample_size)
 
 

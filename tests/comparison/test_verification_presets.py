@@ -10,10 +10,10 @@ from conftest import exact_vf
 from reachbench import ValueFunction, make_system
 from reachbench.cli import main
 from reachbench.core.errors import UsageError
-from reachbench.evaluation.conformal import certified_epsilon, outlier_curve
+from reachbench.evaluation.certify.conformal import certified_epsilon, outlier_curve
 from reachbench.evaluation.settings import EvaluationSettings
-from reachbench.evaluation.statistics import one_pass_delta, one_pass_failure_bound
-from reachbench.evaluation.verify import verify_solver
+from reachbench.evaluation.certify.statistics import one_pass_delta, one_pass_failure_bound
+from reachbench.evaluation.certify.controller import verify_solver
 
 
 def shifted(vf, by):

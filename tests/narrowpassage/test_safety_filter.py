@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from reachbench.core.systems import make_system
-from reachbench.evaluation.safety_filter import filter_active, scenario_study, simulate_filtered
+from reachbench.evaluation.studies.safety_filter import filter_active, scenario_study, simulate_filtered
 
 
 @pytest.fixture(scope="module")

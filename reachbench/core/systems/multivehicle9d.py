@@ -153,7 +153,7 @@ class MultiVehicle9D(ControlAffineSystem):
 
         Moving every car by the same vector changes neither the dynamics nor the
         target, so the value is the same there (see
-        :func:`reachbench.evaluation.recentring.recentred`).
+        :func:`reachbench.evaluation.rollouts.recentring.recentred`).
         """
         x = np.array(x, dtype=np.float64)
         for axis in (0, 1):

@@ -106,7 +106,7 @@ def coarse_solutions(store, system, grid, times, settings, problem: str, *, leve
     non-periodic axis, the nodes of a periodic one, shrink by that factor), at least 5;
     periodic axes stay periodic. Each solve goes through :func:`cached_solve`, so the
     coarse solutions are cached like any ground truth. Returns the value functions,
-    finest first (what :func:`reachbench.evaluation.reference_error.estimate_reference_error`
+    finest first (what :func:`reachbench.evaluation.resolution.reference_error.estimate_reference_error`
     takes). ``hits``, when given, receives whether each came from the cache.
     """
     from reachbench.core.grid import Grid

@@ -457,7 +457,7 @@ def _summary(model, info: dict[str, Any]) -> dict[str, Any]:
             **{k: info[k] for k in keep if k in info}}
 
 
-# -- a network as plain data, for rollouts on other workers (reachbench.evaluation.shipping) ---
+# -- a network as plain data, for rollouts on other workers (reachbench.evaluation.distributed.shipping) ---
 def plain_network(nv) -> dict[str, Any] | None:
     """A :class:`neural.NeuralValue` of a reachbench model as its spec, problem and weights
     (numpy arrays), with its query settings; ``None`` for anything else (a model handed

@@ -1,8 +1,8 @@
 """Rollout verification of one solver's controller and its delta-level recovery.
 
-Protocol in :mod:`reachbench.evaluation.rollouts`, outcomes per problem type in
-:mod:`reachbench.evaluation.outcomes`, statistics in
-:mod:`reachbench.evaluation.statistics`. The metric names say what they count:
+Protocol in :mod:`reachbench.evaluation.rollouts.simulation`, outcomes per problem type in
+:mod:`reachbench.evaluation.rollouts.outcomes`, statistics in
+:mod:`reachbench.evaluation.certify.statistics`. The metric names say what they count:
 violations of states marked safe for avoid problems, failures to reach the target
 (BRAT: or reaching the obstacle first) of states marked as able to reach it for
 reach problems.
@@ -26,8 +26,8 @@ from typing import Any
 import numpy as np
 
 from reachbench.core.hashing import canonical_json
-from reachbench.evaluation.outcomes import TERMS  # re-exported: the reports' wording
-from reachbench.evaluation.recentring import recentred
+from reachbench.evaluation.rollouts.outcomes import TERMS  # re-exported: the reports' wording
+from reachbench.evaluation.rollouts.recentring import recentred
 from reachbench.evaluation.settings import EvaluationSettings
 
 __all__ = ["TERMS", "verify_solver"]
@@ -39,10 +39,10 @@ def verify_solver(ctx, name: str, disturbance: str, settings: EvaluationSettings
 
     The problem type is the run's ``problem`` option (default the system's). With
     ``--scheduler`` or ``--rollout-workers`` the rollouts are split over dask workers
-    (:mod:`reachbench.evaluation.distributed`): the same outcomes and verdict.
+    (:mod:`reachbench.evaluation.distributed.pool`): the same outcomes and verdict.
     Returns the summary stored in the manifest (``evaluation.rollouts``).
     """
-    from reachbench.evaluation.distributed import pool_from_options
+    from reachbench.evaluation.distributed.pool import pool_from_options
 
     pool = pool_from_options(ctx.request.options)
     try:
@@ -53,10 +53,10 @@ def verify_solver(ctx, name: str, disturbance: str, settings: EvaluationSettings
 
 
 def _verify(ctx, name, disturbance, settings, horizon, pool) -> dict[str, Any]:
-    from reachbench.evaluation.outcomes import problem_sense
-    from reachbench.evaluation.rollouts import (marked, sample_marked, sample_uniform, simulate,
+    from reachbench.evaluation.rollouts.outcomes import problem_sense
+    from reachbench.evaluation.rollouts.simulation import (marked, sample_marked, sample_uniform, simulate,
                                                 step_count)
-    from reachbench.evaluation.statistics import clopper_pearson_upper
+    from reachbench.evaluation.certify.statistics import clopper_pearson_upper
 
     system, model = ctx.system, ctx.models[name]
     problem, sense = problem_sense(system, ctx.request.options.get("problem"))
@@ -158,7 +158,7 @@ def _verify(ctx, name, disturbance, settings, horizon, pool) -> dict[str, Any]:
     _save_rollouts(ctx, name, disturbance, result, v0)
     _record_examples(ctx, name, disturbance, result, v0, run, settings)
     if settings.rounds > 0 and settings.delta_method == "one-pass":
-        from reachbench.evaluation.protocols import one_pass
+        from reachbench.evaluation.certify.protocols import one_pass
 
         # a uniform rollout sample is the one pass's own sample: not drawn twice
         reuse = (drawn, v_all, keep, bad(result)) if settings.sampling == "uniform" else None
@@ -175,7 +175,7 @@ def _verify(ctx, name, disturbance, settings, horizon, pool) -> dict[str, Any]:
         summary["delta"] = {"delta": rec.delta, "verified": rec.verified,
                             "rounds": [_finite(asdict(r)) for r in rec.rounds]}
         if settings.verification == "icra2023":
-            from reachbench.evaluation.protocols import icra_volumes
+            from reachbench.evaluation.certify.protocols import icra_volumes
 
             summary["icra2023"] = icra_volumes(ctx, name, model, rec.delta, rec.verified,
                                                lambda states: bad(run(states)), settings,
@@ -184,13 +184,13 @@ def _verify(ctx, name, disturbance, settings, horizon, pool) -> dict[str, Any]:
 
 
 def _recover(sample, verify, settings, first, sense):
-    """:func:`~reachbench.evaluation.statistics.recover_delta`, ending *not verified* (rather
+    """:func:`~reachbench.evaluation.certify.statistics.recover_delta`, ending *not verified* (rather
     than with an error) once too few states are claimed beyond the level to draw a round.
 
     That happens when a round's failures (unverified rollouts among them) sit at the
     solver's most confident values: nothing it claims is left to verify.
     """
-    from reachbench.evaluation.statistics import DeltaRecovery, RecoveryRound, recover_delta
+    from reachbench.evaluation.certify.statistics import DeltaRecovery, RecoveryRound, recover_delta
 
     done, last = [], {}  # (delta, values, failed) of every round rolled out
     if first is not None:
@@ -237,7 +237,7 @@ def _field_name(disturbance: str, name: str, reference: str | None) -> str:
 def _conservatism(model, ref_model, drawn, horizon, sense="avoid") -> float:
     """Percentage of uniformly drawn states the reference marks (safe, or able to reach)
     that the solver does not mark."""
-    from reachbench.evaluation.rollouts import marked
+    from reachbench.evaluation.rollouts.simulation import marked
 
     v_ref = np.asarray(ref_model.value(drawn, horizon), dtype=float)
     v_sol = np.asarray(model.value(drawn, horizon), dtype=float)
@@ -248,7 +248,7 @@ def _conservatism(model, ref_model, drawn, horizon, sense="avoid") -> float:
 
 
 def _add_delta_metrics(ctx, name, rec, scope, horizon, sense="avoid") -> None:
-    from reachbench.evaluation.rollouts import marked
+    from reachbench.evaluation.rollouts.simulation import marked
 
     terms = TERMS[sense]
     reference = ctx.request.reference

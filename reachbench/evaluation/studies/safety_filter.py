@@ -12,7 +12,7 @@ controller is never rushed by a deadline. ``tau="remaining"`` asks ``V(x, T - t)
 instead (the finite-horizon game's own controller).
 
 Rollouts integrate with forward Euler (``dt``, zero-order hold), like
-:mod:`reachbench.evaluation.rollouts`. Outcomes per trajectory: *collided* (the
+:mod:`reachbench.evaluation.rollouts.simulation`. Outcomes per trajectory: *collided* (the
 obstacle ``g > 0`` at some step), *reached* (the target ``l <= 0`` at a step before
 any collision), and how many steps the filter overrode the nominal input.
 
@@ -30,7 +30,7 @@ from typing import Any
 
 import numpy as np
 
-from reachbench.evaluation.rollouts import DEFAULT_DT, clamp_to_domain, step_count, wrap
+from reachbench.evaluation.rollouts.simulation import DEFAULT_DT, clamp_to_domain, step_count, wrap
 
 log = logging.getLogger(__name__)
 
@@ -225,7 +225,7 @@ def scenario_study(system, model, *, samples: int, rng: np.random.Generator,
         that collided without the filter) and ``filtered_all`` (of every feasible
         start: what the filter costs where the nominal controller was fine).
     """
-    from reachbench.evaluation.rollouts import sample_uniform
+    from reachbench.evaluation.rollouts.simulation import sample_uniform
 
     duration = system.horizon if duration is None else duration
     found, drawn = [], 0

@@ -93,7 +93,7 @@ def brt_errors(reference, approx) -> dict[str, float]:
     ref, app = _pair(reference, approx)
     keep = np.isfinite(ref) & np.isfinite(app)
     total = int(keep.sum())
-    if total == 0:  # callers refuse such a solver first (evaluation.finite.check_finite)
+    if total == 0:  # callers refuse such a solver first (evaluation.scoring.finite.check_finite)
         raise ValueError("no node where both value arrays are finite")
     in_ref = (ref <= 0) & keep
     in_app = (app <= 0) & keep
@@ -182,7 +182,7 @@ METRICS: Mapping[str, MetricInfo] = {
     "delta_beta": MetricInfo("", "info", "confidence parameter beta (guarantee holds w.p. 1 - beta)"),
     "recovered_safe_volume_pct": MetricInfo("%", "higher", "volume of {V > delta}"),
     "recovered_false_safe_pct": MetricInfo("%", "lower", "volume of {V > delta} truly unsafe"),
-    # the reference's own error (evaluation.reference_error)
+    # the reference's own error (evaluation.resolution.reference_error)
     "reference_value_rms": MetricInfo("", "lower", "estimated RMS error of the reference itself"),
     "reference_value_max": MetricInfo("", "lower", "estimated largest error of the reference"),
     "reference_band_rms": MetricInfo("", "lower", "estimated RMS error of the reference on the band"),
@@ -196,7 +196,7 @@ METRICS: Mapping[str, MetricInfo] = {
         "", "lower", "estimated largest error of the reference at points of its zero level"),
     "reference_zero_level_order": MetricInfo(
         "", "info", "convergence order used for the zero-level estimate"),
-    # against a bound reference (evaluation.bound_scoring)
+    # against a bound reference (evaluation.scoring.bounds)
     "bound_certain_error_pct": MetricInfo(
         "%", "lower", "states a bound proves the solver wrong on (beyond its error bar)"),
     "bound_certain_error_ucb95_pct": MetricInfo(
@@ -206,7 +206,7 @@ METRICS: Mapping[str, MetricInfo] = {
     "bound_set_pct": MetricInfo("%", "equal", "volume where the bound decides (beyond its bar)"),
     "reference_error_bar": MetricInfo(
         "", "info", "a bound's own error bar: its members' largest error near the zero level"),
-    # the three-way region beyond an inner bound (evaluation.three_way)
+    # the three-way region beyond an inner bound (evaluation.studies.three_way)
     "three_way_region_pct": MetricInfo(
         "%", "info", "volume the solver marks unsafe where the inner bound is above its bar"),
     "three_way_tested": MetricInfo("count", "info", "region states rolled out"),
@@ -220,7 +220,7 @@ METRICS: Mapping[str, MetricInfo] = {
         "%", "info", "tested states the bound's controller escapes from (verified)"),
     "three_way_unverified_pct": MetricInfo(
         "%", "lower", "tested states escaped only after leaving the disturbance field's box"),
-    # the safety filter (evaluation.safety_filter), systems with a nominal controller
+    # the safety filter (evaluation.studies.safety_filter), systems with a nominal controller
     **{f"filter_{part}_{key}_pct": MetricInfo("%", better, f"{what}: {key.replace('_', ' ')}")
        for part, what in (("nominal", "nominal controllers on feasible starts"),
                           ("filtered", "filtered, from the starts that collide unfiltered"),

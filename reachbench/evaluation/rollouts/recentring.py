@@ -39,7 +39,7 @@ class Recentred:
     def extrapolated(self, x) -> np.ndarray:
         """Where the moved state is beyond what ``model`` knows: its own test when it has
         one (a pairwise bound: a pair image outside its pair's grid), else the domain box."""
-        from reachbench.evaluation.rollouts import outside_domain
+        from reachbench.evaluation.rollouts.simulation import outside_domain
 
         moved = self.system.recentre(x)
         own = getattr(self.model, "extrapolated", None)

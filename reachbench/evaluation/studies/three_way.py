@@ -17,7 +17,7 @@ tell which; rollouts give evidence:
   **unverified**: escapes only on rollouts that left the disturbance field's box while
   the outcome was open (the pursuer played extrapolated inputs there). A system with a
   ``recentre(x)`` method (a game invariant under moving all vehicles together) has its
-  solver queried at the moved state (:mod:`reachbench.evaluation.recentring`), so only leaving each other's
+  solver queried at the moved state (:mod:`reachbench.evaluation.rollouts.recentring`), so only leaving each other's
   reach, not the box, makes a rollout unverified.
 
 A rollout pits two given strategies against each other and proves nothing about all
@@ -40,9 +40,9 @@ from typing import Any
 import numpy as np
 
 from reachbench.core.hashing import canonical_json
-from reachbench.evaluation.recentring import recentred
-from reachbench.evaluation.rollouts import DEFAULT_DT, sample_uniform, simulate
-from reachbench.evaluation.sets import share_interval
+from reachbench.evaluation.rollouts.recentring import recentred
+from reachbench.evaluation.rollouts.simulation import DEFAULT_DT, sample_uniform, simulate
+from reachbench.evaluation.scoring.sets import share_interval
 
 log = logging.getLogger(__name__)
 
@@ -52,7 +52,7 @@ CAVEAT = ("a rollout pits two given strategies against each other and proves not
           "consistent state only shows that these two evader strategies fail")
 
 #: The metrics :func:`add_metrics` writes; units, directions and meanings are in
-#: :data:`reachbench.evaluation.metrics.METRICS` (the one registry).
+#: :data:`reachbench.evaluation.scoring.metrics.METRICS` (the one registry).
 METRICS = ("three_way_region_pct", "three_way_tested", "three_way_consistent_pct",
            "three_way_escaped_pct", "three_way_escaped_own_pct", "three_way_escaped_bound_pct",
            "three_way_unverified_pct")

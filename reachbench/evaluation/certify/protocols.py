@@ -2,7 +2,7 @@
 
 * :func:`one_pass` -- the one-pass level (``--delta-method one-pass``, every problem
   sense): one uniform sample, rollouts from its claimed part, the level an order
-  statistic of the violators' values (:func:`~reachbench.evaluation.statistics.one_pass_delta`).
+  statistic of the violators' values (:func:`~reachbench.evaluation.certify.statistics.one_pass_delta`).
   With ``--outliers k`` (and under ``--verification l4dc2024``) ``k`` is fixed and eps
   certified from ``(N, beta, k)``; the L4DC preset adds the assured volume on
   ``volume_samples`` fresh uniform states and the eps-against-volume curve (their Fig. 2).
@@ -11,7 +11,7 @@
   the violation rate of the recovered set by mass sampling: ``mass_samples`` of those
   states in the recovered set rolled out.
 
-A "violation" is the sense's failure (:mod:`reachbench.evaluation.outcomes`): entering
+A "violation" is the sense's failure (:mod:`reachbench.evaluation.rollouts.outcomes`): entering
 the target for avoid problems, failing to reach it (or meeting the obstacle first) for
 reach problems; the claimed set is ``{V > delta}`` or ``{V <= delta}``.
 """
@@ -24,7 +24,7 @@ from typing import Any
 import numpy as np
 
 from reachbench.core.hashing import canonical_json
-from reachbench.evaluation.outcomes import TERMS
+from reachbench.evaluation.rollouts.outcomes import TERMS
 
 #: Words per sense in the metric names.
 WORDS = {"avoid": ("safe", "violation"), "reach": ("reach", "failure")}
@@ -43,8 +43,8 @@ def one_pass(ctx, name: str, failed, settings, horizon: float, scope: dict, sens
     failed_claimed)`` is a uniform sample already rolled out (its claimed part), used
     instead of a fresh one.
     """
-    from reachbench.evaluation.sampling import marked, sample_uniform
-    from reachbench.evaluation.statistics import describe_delta, one_pass_delta, one_pass_sample_size
+    from reachbench.evaluation.rollouts.sampling import marked, sample_uniform
+    from reachbench.evaluation.certify.statistics import describe_delta, one_pass_delta, one_pass_sample_size
 
     model = ctx.models[name]
     if reuse is not None:
@@ -89,7 +89,7 @@ def one_pass(ctx, name: str, failed, settings, horizon: float, scope: dict, sens
 
 def _volume_values(ctx, model, settings, horizon: float):
     """``volume_samples`` uniform states (their own seed) and the model's values there."""
-    from reachbench.evaluation.sampling import sample_uniform
+    from reachbench.evaluation.rollouts.sampling import sample_uniform
 
     count = int(settings.volume_samples or 0)
     if count <= 0:
@@ -101,8 +101,8 @@ def _volume_values(ctx, model, settings, horizon: float):
 def _l4dc(ctx, name, model, values, violated, res, settings, horizon, scope, sense) -> dict:
     """The assured volume on the volume states and the eps-against-volume curve."""
     from reachbench.core.io import atomic_open
-    from reachbench.evaluation.conformal import outlier_curve
-    from reachbench.evaluation.sampling import marked
+    from reachbench.evaluation.certify.conformal import outlier_curve
+    from reachbench.evaluation.rollouts.sampling import marked
 
     word = WORDS[sense][0]
     _, vol = _volume_values(ctx, model, settings, horizon)
@@ -142,8 +142,8 @@ def icra_volumes(ctx, name: str, model, delta: float, verified: bool, failed, se
 
     ``failed(states) -> bool array`` rolls states out (the run's own closed loop).
     """
-    from reachbench.evaluation.sampling import marked
-    from reachbench.evaluation.statistics import clopper_pearson_upper
+    from reachbench.evaluation.rollouts.sampling import marked
+    from reachbench.evaluation.certify.statistics import clopper_pearson_upper
 
     word, bad = WORDS[sense]
     states, vol = _volume_values(ctx, model, settings, horizon)

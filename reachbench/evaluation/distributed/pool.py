@@ -4,7 +4,7 @@ The rollouts of a verification are independent: :class:`RolloutPool` cuts the in
 states into contiguous blocks, rolls each out on a worker and joins the results in the
 original order, so a run's outcomes, its seeds (every state is still drawn in this
 process) and its verdict are those of one process. The fields travel once per worker
-as plain data (:mod:`reachbench.evaluation.shipping`: what dask serialises is dicts of
+as plain data (:mod:`reachbench.evaluation.distributed.shipping`: what dask serialises is dicts of
 numbers, strings and arrays, never an object of the run). The few trajectories recorded
 in full for the figures are rolled out here.
 
@@ -32,7 +32,7 @@ from typing import Any
 import numpy as np
 
 from reachbench.core.errors import UsageError
-from reachbench.evaluation.shipping import cores
+from reachbench.evaluation.distributed.shipping import cores
 
 log = logging.getLogger(__name__)
 
@@ -204,7 +204,7 @@ class RolloutPool:
     # -- the rollouts -----------------------------------------------------------------------
     def _ship(self, system, controller, disturbance):
         """The scattered payload of these objects (sent once while they stay the same)."""
-        from reachbench.evaluation.shipping import pack
+        from reachbench.evaluation.distributed.shipping import pack
 
         key = (id(system), id(controller), id(disturbance))
         if self._shipped is not None and self._shipped[0] == key:
@@ -219,14 +219,14 @@ class RolloutPool:
     def simulate(self, system, x0: np.ndarray, controller, disturbance, *, horizon: float,
                  dt: float, problem: str | None = None, early_stop: bool = False,
                  progress: bool = False):
-        """:func:`~reachbench.evaluation.rollouts.simulate` of ``x0`` on the workers.
+        """:func:`~reachbench.evaluation.rollouts.simulation.simulate` of ``x0`` on the workers.
 
         The same arguments and result (no recorded trajectories: record in this
         process); the blocks are contiguous rows of ``x0``, joined by :func:`merge`.
         """
         from reachbench.core.progress import progress as make_progress
-        from reachbench.evaluation.rollouts import step_count
-        from reachbench.evaluation.shipping import rollout_block
+        from reachbench.evaluation.rollouts.simulation import step_count
+        from reachbench.evaluation.distributed.shipping import rollout_block
 
         x0 = np.ascontiguousarray(x0, dtype=float)
         if x0.ndim != 2 or x0.shape[1] != system.state_dim:
@@ -288,14 +288,14 @@ def _finished(futures):
 
 
 def merge(parts) -> Any:
-    """One :class:`~reachbench.evaluation.outcomes.RolloutResult` of consecutive blocks' results.
+    """One :class:`~reachbench.evaluation.rollouts.outcomes.RolloutResult` of consecutive blocks' results.
 
     ``parts`` are results or their field dicts, in row order; the per-state arrays are
     joined, recorded indices moved by each block's offset.
     """
     from dataclasses import fields
 
-    from reachbench.evaluation.outcomes import RolloutResult
+    from reachbench.evaluation.rollouts.outcomes import RolloutResult
 
     parts = [p if isinstance(p, dict) else {f.name: getattr(p, f.name) for f in fields(p)}
              for p in parts]

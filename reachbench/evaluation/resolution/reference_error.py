@@ -28,7 +28,7 @@ Richardson estimate of the fine solution's error, ``e_f = F_s |V_f - V_c| / (r**
   would not: opposite errors cancel in it (on Air3D: a quarter to a half of the truth).
 * Zero level (``zero_level_rms`` / ``_max``): the same Richardson estimate at points
   of the fine solution's zero level, where verdicts are made, with its own order rule
-  (:func:`~reachbench.evaluation.zero_level.zero_level_error`: the observed order
+  (:func:`~reachbench.evaluation.resolution.zero_level.zero_level_error`: the observed order
   where reliable, else 0.5). The band averages above are dominated by the smooth
   parts; against the analytic Air3D barrier (101^3 WENO5) the band RMS was 0.74x the
   truth, the zero-level RMS is 1.9x (``benchmarks/bench_zero_level.py``).
@@ -44,7 +44,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from reachbench.core.grid import Grid
-from reachbench.evaluation.zero_level import _observed_order, _stencil, zero_level_error
+from reachbench.evaluation.resolution.zero_level import _observed_order, _stencil, zero_level_error
 
 #: Range of the observed order that is used (see the module docstring).
 ORDER_RANGE = (0.5, 1.0)

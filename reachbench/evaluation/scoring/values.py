@@ -8,7 +8,7 @@ from reachbench.core.hashing import canonical_json
 # -- value and BRT errors -------------------------------------------------------------------
 def score_values(ctx, name: str, vf, ref, times, band_width: float) -> None:
     """Value errors (full domain and boundary band) and BRT errors of ``vf`` against ``ref``."""
-    from reachbench.evaluation.metrics import boundary_band, brt_errors, value_errors
+    from reachbench.evaluation.scoring.metrics import boundary_band, brt_errors, value_errors
 
     if vf.grid.shape != ref.grid.shape:
         ctx.note(f"evaluation: {name} is on grid {vf.grid.shape}, the reference on "
@@ -44,8 +44,8 @@ def score_samples(ctx, name: str, model, ref_model, states, times, band_width: f
     """
     import numpy as np
 
-    from reachbench.evaluation.metrics import boundary_band, brt_errors, value_errors
-    from reachbench.evaluation.sets import share_interval
+    from reachbench.evaluation.scoring.metrics import boundary_band, brt_errors, value_errors
+    from reachbench.evaluation.scoring.sets import share_interval
 
     n = states.shape[0]
     for tau in times:

@@ -18,7 +18,7 @@ Protocol (Lin & Bansal, "Generating formal safety assurances for high-dimensiona
   step, the initial state included; what counts as failure for each problem type
   (avoid BRT: entering the target; reach BRT/BRS: not entering it within ``T``;
   BRAT: meeting the obstacle first or never reaching) is in
-  :mod:`reachbench.evaluation.outcomes`. For reach problems "marked" means
+  :mod:`reachbench.evaluation.rollouts.outcomes`. For reach problems "marked" means
   ``V(x0, T) <= 0`` (the solver claims the target can be reached).
 * **Leaving the box**: the dynamics keep using the true state (``l`` is known
   everywhere); the controller's gradient queries see the state clamped to the
@@ -42,8 +42,8 @@ from typing import Any
 
 import numpy as np
 
-from reachbench.evaluation.outcomes import Outputs, RolloutResult, Rules, Tracker
-from reachbench.evaluation.sampling import marked, sample_marked, sample_marked_safe, sample_uniform
+from reachbench.evaluation.rollouts.outcomes import Outputs, RolloutResult, Rules, Tracker
+from reachbench.evaluation.rollouts.sampling import marked, sample_marked, sample_marked_safe, sample_uniform
 
 log = logging.getLogger(__name__)
 
@@ -59,11 +59,11 @@ class GridGradient:
     """``gradient(x, tau)`` of a :class:`~reachbench.core.value.ValueFunction` for rollouts.
 
     Same numbers as ``vf.gradient(x, tau, outside="clamp")``, computed with the
-    fused two-slice kernel of :mod:`reachbench.evaluation.rollout_kernels`.
+    fused two-slice kernel of :mod:`reachbench.evaluation.rollouts.kernels`.
     """
 
     def __init__(self, vf) -> None:
-        from reachbench.evaluation import rollout_kernels
+        from reachbench.evaluation.rollouts import kernels as rollout_kernels
 
         self._kernels = (rollout_kernels.gradient_between_serial,
                          rollout_kernels.gradient_between)
@@ -244,7 +244,7 @@ def simulate(system, x0: np.ndarray, controller: Any, disturbance: Any, *, horiz
     progress : bool
         Show a tqdm bar over the steps (otherwise a log line every 30 s).
     problem : {"brt", "brs", "brat"}, optional
-        What success means (:mod:`reachbench.evaluation.outcomes`); default the
+        What success means (:mod:`reachbench.evaluation.rollouts.outcomes`); default the
         system's problem.
     early_stop : bool
         Stop each trajectory once its outcome is decided: same ``failed`` and

@@ -1,7 +1,7 @@
 """Non-finite values on the evaluation set: counted for every solver, refused unless asked.
 
 Every error metric leaves out the states where either value is not finite (see
-:mod:`reachbench.evaluation.metrics`). That is right for a stray node, and wrong for a
+:mod:`reachbench.evaluation.scoring.metrics`). That is right for a stray node, and wrong for a
 network that is NaN on most of the domain: its "MSE" and "BRT volume error" would
 come from the few states where it happens to be finite, and read as a result. So
 before anything is scored, :func:`check_finite` counts the non-finite values of each
@@ -35,7 +35,7 @@ def check_finite(ctx, evaluation_set, times, reference: str | None) -> dict[str,
     ctx
         The run context (``ctx.values``, ``ctx.models``, ``ctx.request.options``).
     evaluation_set
-        The :class:`~reachbench.evaluation.sets.EvaluationSet` the solvers are scored on.
+        The :class:`~reachbench.evaluation.scoring.sets.EvaluationSet` the solvers are scored on.
     times
         The scored times-to-go.
     reference

@@ -7,7 +7,7 @@ one pass over the same cell, which halves the index arithmetic. It reproduces
 ``ValueFunction.gradient(x, tau, outside="clamp")``: the multilinear blend of
 nodal central differences (one-sided at non-periodic edges), linear in time.
 
-Imported lazily by :mod:`reachbench.evaluation.rollouts`, so ``import reachbench`` stays free of numba.
+Imported lazily by :mod:`reachbench.evaluation.rollouts.simulation`, so ``import reachbench`` stays free of numba.
 """
 
 from __future__ import annotations

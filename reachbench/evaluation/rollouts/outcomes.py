@@ -1,7 +1,7 @@
 """What a rollout's outcome is for each problem type, and when it is decided.
 
 The state ``x_k`` at real time ``t_k = k dt`` (``k = 0..K``) is judged after every
-Euler step (the protocol is in :mod:`reachbench.evaluation.rollouts`):
+Euler step (the protocol is in :mod:`reachbench.evaluation.rollouts.simulation`):
 
 * **avoid BRT** (``mode == "avoid"``): *failure* (a violation) when ``l(x_k) <= 0``
   at some step, safe otherwise;

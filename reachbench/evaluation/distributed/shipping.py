@@ -123,7 +123,7 @@ class _Packer:
         from reachbench.core.projection import ProjectedValue
         from reachbench.core.systems import AbstractSystem
         from reachbench.core.value import ValueFunction
-        from reachbench.evaluation.recentring import Recentred
+        from reachbench.evaluation.rollouts.recentring import Recentred
 
         if isinstance(obj, AbstractSystem):
             return _system_node(obj)
@@ -225,7 +225,7 @@ def _build(node: dict[str, Any], get) -> Any:
 
         return BoundValue([get(m) for m in node["members"]], node["side"], node["names"])
     if kind == "recentred":
-        from reachbench.evaluation.recentring import Recentred
+        from reachbench.evaluation.rollouts.recentring import Recentred
 
         return Recentred(get(node["model"]), get(node["system"]))
     if kind == "neural":
@@ -305,7 +305,7 @@ def rollout_block(payload, token, x0, horizon, dt, problem, early_stop, threads)
     import time
     from dataclasses import fields
 
-    from reachbench.evaluation.rollouts import simulate
+    from reachbench.evaluation.rollouts.simulation import simulate
 
     started = time.thread_time()
     system, controller, disturbance = _rebuilt(token, payload)

@@ -21,14 +21,14 @@ import numpy as np
 
 from reachbench.core.bounds import certain_errors
 from reachbench.core.hashing import canonical_json
-from reachbench.evaluation.sets import share_interval
+from reachbench.evaluation.scoring.sets import share_interval
 
 
 def error_bar(estimates, keys, tau: float) -> tuple[float, str]:
     """``(e, how)``: the largest near-zero-level error estimate of the members ``keys``.
 
     ``estimates`` maps ``(key, tau)`` to the member's
-    :class:`~reachbench.evaluation.reference_error.ReferenceUncertainty` (Richardson
+    :class:`~reachbench.evaluation.resolution.reference_error.ReferenceUncertainty` (Richardson
     from its coarser solves, with the safety factor). ``e`` is the maximum over members
     of the estimated largest error near its zero level (the larger of the band
     ``|V| <= band_width`` and the zero level itself, ``near_zero_max``): a state whose
