@@ -58,7 +58,8 @@ def main(argv=None) -> int:
 
     import numba
 
-    from reachbench.evaluation.rollouts.simulation import sample_marked_safe, simulate
+    from reachbench.evaluation.rollouts.sampling import sample_marked_safe
+    from reachbench.evaluation.rollouts.simulation import simulate
 
     system, vf = reference(args.grid, args.accuracy, args.times, args.results)
     rng = np.random.default_rng(args.seed)

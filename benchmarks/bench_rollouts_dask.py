@@ -45,7 +45,8 @@ def main() -> None:
     from neural.inference import NeuralValue
     from reachbench import make_system
     from reachbench.evaluation.distributed.pool import RolloutPool
-    from reachbench.evaluation.rollouts.simulation import sample_uniform, simulate
+    from reachbench.evaluation.rollouts.sampling import sample_uniform
+    from reachbench.evaluation.rollouts.simulation import simulate
 
     torch.manual_seed(0)
     torch.set_num_threads(1)

@@ -66,7 +66,8 @@ def main(argv=None) -> int:
 
     from reachbench.core.grid import Grid
     from reachbench.core.systems import make_system
-    from reachbench.evaluation.rollouts.simulation import sample_marked, simulate
+    from reachbench.evaluation.rollouts.sampling import sample_marked
+    from reachbench.evaluation.rollouts.simulation import simulate
     from benchmarks.bench_rollouts import reference
 
     system = make_system("air3d")

@@ -96,7 +96,8 @@ class _ClampedGradient:
 
 
 def _rollouts(system, controller, reference, n: int, horizon: float) -> dict:
-    from reachbench.evaluation.rollouts.simulation import sample_marked_safe, simulate
+    from reachbench.evaluation.rollouts.sampling import sample_marked_safe
+    from reachbench.evaluation.rollouts.simulation import simulate
     from reachbench.evaluation.certify.statistics import clopper_pearson_upper
 
     x0, _, _ = sample_marked_safe(system, controller, n, horizon, np.random.default_rng(0))

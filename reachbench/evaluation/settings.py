@@ -1,5 +1,9 @@
 """How a run is scored: :class:`EvaluationSettings`, read from the run options and checked
-before any solver runs."""
+before any solver runs.
+
+One module over 300 lines: the settings, the presets that fill them and their checks are
+one table of the stage's options.
+"""
 
 from __future__ import annotations
 
@@ -251,7 +255,7 @@ class EvaluationSettings:
 def _certify(base: dict[str, Any], options: Mapping[str, Any]) -> float:
     """The eps that ``(N, beta, k)`` certify (the one pass with k fixed beforehand)."""
     from reachbench.evaluation.certify.conformal import certified_epsilon
-    from reachbench.evaluation.certify.statistics import one_pass_sample_size
+    from reachbench.evaluation.certify.one_pass import one_pass_sample_size
 
     if options.get("rollout_epsilon") is not None:
         raise UsageError(f"--rollout-epsilon {options['rollout_epsilon']!r} with --outliers: "

@@ -210,7 +210,7 @@ def _reference_error(ctx, reference: str, times, estimates) -> list[dict[str, An
     cannot resolve."""
     from dataclasses import asdict
 
-    from reachbench.evaluation.resolution.reference_error import below_resolution
+    from reachbench.evaluation.resolution.flags import below_resolution
 
     flags = []
     for tau in times:

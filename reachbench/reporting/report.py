@@ -21,7 +21,7 @@ from reachbench.core.errors import UsageError
 from reachbench.core.io import write_text
 from reachbench.reporting.blocks import (Bullets, Figure, Heading, Paragraph, Report,  # noqa: F401
                                          Table, fmt, to_html, to_markdown)
-from reachbench.evaluation.certify.controller import TERMS
+from reachbench.evaluation.rollouts.outcomes import TERMS
 from reachbench.reporting.conformal_figure import protocol_section
 from reachbench.reporting.rollout_report import rollout_section
 

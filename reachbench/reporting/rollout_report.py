@@ -3,7 +3,7 @@
 Avoid problems claim that a state marked safe stays out of the target; reach (and
 reach-avoid) problems claim that a state marked able to reach gets there within T (for
 a BRAT: without touching the obstacle first). The metric names differ per sense
-(:data:`reachbench.evaluation.certify.controller.TERMS`); so do the table's headings, the claim the
+(:data:`reachbench.evaluation.rollouts.outcomes.TERMS`); so do the table's headings, the claim the
 delta-level guarantees and the sentence that states it.
 """
 
@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from reachbench.evaluation.certify.controller import TERMS
+from reachbench.evaluation.rollouts.outcomes import TERMS
 from reachbench.reporting.blocks import Bullets, Heading, Paragraph, Table, fmt
 
 #: Columns every sense shows after its own (metric, heading).

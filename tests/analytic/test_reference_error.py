@@ -12,8 +12,9 @@ import pytest
 
 import gridsolver as gs
 from reachbench import Grid, ValueFunction, make_system
-from reachbench.evaluation.resolution.reference_error import (ReferenceUncertainty, below_resolution,
-                                                   estimate_reference_error)
+from reachbench.evaluation.resolution.flags import below_resolution
+from reachbench.evaluation.resolution.reference_error import (ReferenceUncertainty,
+                                                              estimate_reference_error)
 from reachbench.harness.runners.grid import cached_solve, coarse_solutions
 from reachbench.harness.store import ResultStore
 

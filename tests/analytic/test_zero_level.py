@@ -21,7 +21,7 @@ import gridsolver as gs
 from reachbench import Grid, make_system
 from reachbench.evaluation.resolution.reference_error import estimate_reference_error
 from reachbench.evaluation.resolution.zero_level import (FALLBACK_ORDER, lagrange_at, zero_level_error,
-                                              zero_level_points)
+                                                         zero_level_points)
 from reachbench.harness.runners.grid import coarse_solutions
 from reachbench.harness.store import ResultStore
 

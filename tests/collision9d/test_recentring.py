@@ -50,7 +50,7 @@ def test_a_system_without_recentring_is_queried_as_it_is():
 
 def test_the_fast_gradient_field_of_a_bound_gives_the_same_numbers(game, bound_value):
     """gradient_field routes a bound's grid members through the fused kernel, unchanged."""
-    from reachbench.evaluation.rollouts.simulation import gradient_field
+    from reachbench.evaluation.rollouts.fields import gradient_field
 
     rng = np.random.default_rng(3)
     lo, hi = np.asarray(game.domain.lo), np.asarray(game.domain.hi)

@@ -23,11 +23,12 @@ import numpy as np
 import pytest
 from scipy.stats import binom
 
-from reachbench.evaluation.certify.statistics import (DEFAULT_DELTA_METHOD, DELTA_METHODS, OnePassDelta,
-                                              describe_delta, one_pass_delta, one_pass_epsilon,
-                                              one_pass_failure_bound, one_pass_outliers,
-                                              one_pass_sample_size, recover_delta,
-                                              rounds_failure_bound, scenario_sample_size)
+from reachbench.evaluation.certify.one_pass import (OnePassDelta, one_pass_delta, one_pass_epsilon,
+                                                    one_pass_failure_bound, one_pass_outliers,
+                                                    one_pass_sample_size)
+from reachbench.evaluation.certify.statistics import (DEFAULT_DELTA_METHOD, DELTA_METHODS,
+                                                      describe_delta, recover_delta,
+                                                      rounds_failure_bound, scenario_sample_size)
 
 A, C = 0.3, 0.2
 TRIALS = 2000

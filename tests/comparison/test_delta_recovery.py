@@ -12,7 +12,8 @@ import pytest
 
 from conftest import exact_vf
 from reachbench import ValueFunction
-from reachbench.evaluation.rollouts.simulation import sample_marked_safe, simulate
+from reachbench.evaluation.rollouts.sampling import sample_marked_safe
+from reachbench.evaluation.rollouts.simulation import simulate
 from reachbench.evaluation.certify.statistics import recover_delta
 
 

@@ -5,8 +5,9 @@ import pytest
 
 from conftest import exact_vf
 from reachbench import Grid, ValueFunction, make_system
-from reachbench.evaluation.rollouts.simulation import (GridGradient, outside_domain, sample_marked_safe, sample_uniform,
-                                 simulate, step_count)
+from reachbench.evaluation.rollouts.fields import GridGradient
+from reachbench.evaluation.rollouts.sampling import sample_marked_safe, sample_uniform
+from reachbench.evaluation.rollouts.simulation import outside_domain, simulate, step_count
 
 
 class Flipped:

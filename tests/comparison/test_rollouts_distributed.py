@@ -17,7 +17,8 @@ from reachbench.core.nested import NestedValue
 from reachbench.core.projection import ProjectedValue
 from reachbench.evaluation.distributed import pool as distributed
 from reachbench.evaluation.distributed.pool import RolloutPool, check_options, merge
-from reachbench.evaluation.rollouts.simulation import sample_uniform, simulate
+from reachbench.evaluation.rollouts.sampling import sample_uniform
+from reachbench.evaluation.rollouts.simulation import simulate
 from reachbench.evaluation.settings import EvaluationSettings
 from reachbench.evaluation.distributed.shipping import pack, unpack
 from reachbench.evaluation.certify.controller import verify_solver

@@ -18,7 +18,8 @@ import gridsolver as gs
 from conftest import exact_vf
 from reachbench import Grid, ValueFunction, make_system
 from reachbench.core.systems import Integrator1D
-from reachbench.evaluation.rollouts.simulation import sample_marked, sample_uniform, simulate
+from reachbench.evaluation.rollouts.sampling import sample_marked, sample_uniform
+from reachbench.evaluation.rollouts.simulation import simulate
 from reachbench.evaluation.settings import EvaluationSettings, rollouts_supported
 from reachbench.evaluation.certify.statistics import recover_delta
 from reachbench.evaluation.certify.controller import verify_solver

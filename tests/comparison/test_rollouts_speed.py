@@ -4,7 +4,8 @@ no disturbance, and early stop keeps every verdict of the three-car (9-D) game."
 import numpy as np
 
 from reachbench import make_system
-from reachbench.evaluation.rollouts.simulation import sample_uniform, simulate
+from reachbench.evaluation.rollouts.sampling import sample_uniform
+from reachbench.evaluation.rollouts.simulation import simulate
 
 
 class Steer:
@@ -63,7 +64,7 @@ def test_early_stop_keeps_every_three_car_verdict_and_saves_steps():
 
 def test_the_value_kernel_is_the_value_functions_clamped_value_bit_for_bit():
     from reachbench import Grid, ValueFunction
-    from reachbench.evaluation.rollouts.simulation import GridGradient
+    from reachbench.evaluation.rollouts.fields import GridGradient
 
     system = make_system("dubins3d")
     grid = Grid.for_system(system, 17)
@@ -85,7 +86,7 @@ def test_a_pairwise_bound_controller_rolls_out_the_same_with_the_fast_fields():
     from reachbench import Grid, ValueFunction
     from reachbench.core.bounds import BoundValue
     from reachbench.core.projection import ProjectedValue
-    from reachbench.evaluation.rollouts.simulation import gradient_field
+    from reachbench.evaluation.rollouts.fields import gradient_field
 
     system = make_system("multivehicle9d")
     bound = system.bounds()["pairwise"]

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from reachbench.evaluation.certify.statistics import (clopper_pearson_lower, clopper_pearson_upper,
-                                     recover_delta, scenario_sample_size)
+                                                      recover_delta, scenario_sample_size)
 
 
 def test_clopper_pearson_zero_events_has_a_closed_form():

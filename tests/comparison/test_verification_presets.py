@@ -12,7 +12,7 @@ from reachbench.cli import main
 from reachbench.core.errors import UsageError
 from reachbench.evaluation.certify.conformal import certified_epsilon, outlier_curve
 from reachbench.evaluation.settings import EvaluationSettings
-from reachbench.evaluation.certify.statistics import one_pass_delta, one_pass_failure_bound
+from reachbench.evaluation.certify.one_pass import one_pass_delta, one_pass_failure_bound
 from reachbench.evaluation.certify.controller import verify_solver
 
 

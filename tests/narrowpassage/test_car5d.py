@@ -112,7 +112,7 @@ def test_state_limits_hold_the_speed_in_rollouts(car):
 
 def test_single_car_parameters_and_refusals(car):
     from reachbench.core.errors import UsageError
-    from reachbench.core.systems.narrow_passage import Car5D
+    from reachbench.core.systems.car5d import Car5D
 
     two = Car5D.for_car(2)
     assert (two.goal_x, two.goal_y, two.side) == (-6.0, 1.4, 2)

@@ -9,7 +9,7 @@ end points and 0 included, is exact for a linear function of the inputs.
 import numpy as np
 import pytest
 
-from reachbench.core.systems.narrow_passage import Car5D
+from reachbench.core.systems.car5d import Car5D
 from reachbench.core.systems.narrowpassage10d import NarrowPassage10D
 
 

@@ -17,7 +17,7 @@ import pytest
 from reachbench.core.bounds import BoundValue, certain_errors
 from reachbench.core.projection import ProjectedValue
 from reachbench.core.systems import make_system
-from reachbench.core.systems.narrow_passage import Car5D
+from reachbench.core.systems.car5d import Car5D
 
 
 @pytest.fixture(scope="module")

@@ -36,7 +36,7 @@ def test_an_outer_box_that_does_not_hold_the_inner_one_is_refused():
 
 
 def test_the_rollouts_fast_gradient_is_the_nested_gradient():
-    from reachbench.evaluation.rollouts.simulation import NestedGradient, gradient_field
+    from reachbench.evaluation.rollouts.fields import NestedGradient, gradient_field
 
     rng = np.random.default_rng(0)
     inner, outer = _field(1.0, 21, 0.0), _field(2.0, 21, 10.0)

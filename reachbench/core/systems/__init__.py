@@ -15,7 +15,7 @@ from reachbench.core.systems.cooperative import Cooperative3D
 from reachbench.core.systems import external
 from reachbench.core.systems.dubins3d import Dubins3D
 from reachbench.core.systems.multivehicle9d import MultiVehicle9D
-from reachbench.core.systems.narrow_passage import Car5D
+from reachbench.core.systems.car5d import Car5D
 from reachbench.core.systems.narrowpassage10d import NarrowPassage10D
 
 SYSTEMS: dict[str, type[AbstractSystem]] = {

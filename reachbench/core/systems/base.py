@@ -13,6 +13,9 @@ Conventions (the README, "Conventions"):
 * ``mode == "avoid"``: the control maximises and the disturbance minimises the
   Hamiltonian ``H(x, p) = ext_u ext_d p . f(x, u, d)``; ``"reach"``: the reverse;
 * an obstacle ``g`` (reach-avoid) marks the unsafe set ``{g > 0}``.
+
+One module over 300 lines: the contract (:class:`AbstractSystem`) and the control-affine
+form that fills in its Hamiltonian, optimal inputs and bounds are read side by side.
 """
 
 from __future__ import annotations

@@ -8,7 +8,7 @@ target is ``l = max(l1, l2)`` (both cars in their goals at once), the obstacle
 
 No grid reaches 10-D, but a certain bound does: if the pair can make it, each car
 alone can, as the other car only removes options (``l >= l_i`` and ``g >= g_i``
-for either car's own ``l_i``, ``g_i`` of :class:`~reachbench.core.systems.narrow_passage.Car5D`),
+for either car's own ``l_i``, ``g_i`` of :class:`~reachbench.core.systems.car5d.Car5D`),
 so ``V >= max(V_car1, V_car2)`` and the feasible set lies inside both cars' own
 feasible sets: the ``single-car`` outer bound of :meth:`NarrowPassage10D.bounds`.
 """
@@ -20,7 +20,8 @@ from dataclasses import dataclass
 from typing import Any, ClassVar
 
 from reachbench.core.systems.base import Box
-from reachbench.core.systems.narrow_passage import GOALS, LANE_Y, Car5D, PassageScene
+from reachbench.core.systems.car5d import Car5D
+from reachbench.core.systems.narrow_passage import GOALS, LANE_Y, PassageScene
 
 _CAR_AXES = ("x", "y", "theta", "v", "phi")
 

@@ -2,7 +2,7 @@
 
 Lin & Bansal (L4DC 2024, arXiv 2312.08604) fix the sample size ``N``, the confidence
 ``beta`` and the outliers ``k`` allowed, and *certify* the smallest ``eps`` those give:
-``F(k; N, eps) = beta`` (:func:`~reachbench.evaluation.certify.statistics.one_pass_epsilon`).
+``F(k; N, eps) = beta`` (:func:`~reachbench.evaluation.certify.one_pass.one_pass_epsilon`).
 The level is the ``(k + 1)``-th worst violator's value (the recovered set keeps at most
 ``k`` of the sample's violators) and the *assured safe volume* is the share of the
 domain claimed beyond it. Their Fig. 2 draws, for one sample, ``eps`` against that
@@ -20,8 +20,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from reachbench.evaluation.certify.statistics import (one_pass_delta, one_pass_epsilon,
-                                              one_pass_failure_bound)
+from reachbench.evaluation.certify.one_pass import (one_pass_delta, one_pass_epsilon,
+                                                    one_pass_failure_bound)
 
 #: The L4DC 2024 multi-vehicle sample size and confidence (eps = 10^-3.5 at k = 0).
 L4DC_SAMPLES = 116_485
@@ -31,10 +31,10 @@ L4DC_BETA = 1e-16
 def certified_epsilon(n: int, beta: float, outliers: int = 0) -> float:
     """The smallest ``eps`` with ``F(outliers; n, eps) <= beta``, exactly (not only to rounding).
 
-    :func:`~reachbench.evaluation.certify.statistics.one_pass_epsilon` solves ``F = beta`` to
+    :func:`~reachbench.evaluation.certify.one_pass.one_pass_epsilon` solves ``F = beta`` to
     floating-point accuracy, so ``F`` at its answer may exceed ``beta`` in the last
     digits; this steps up by ulps until it does not, so that
-    :func:`~reachbench.evaluation.certify.statistics.one_pass_delta` accepts it.
+    :func:`~reachbench.evaluation.certify.one_pass.one_pass_delta` accepts it.
     """
     eps = one_pass_epsilon(int(n), beta, int(outliers))
     for _ in range(64):

@@ -14,6 +14,9 @@ counted apart: the rate, its bound and the delta level count the failures seen, 
 counted as a failure. A grid reference's field is nested in a solve on a box
 ``--rollout-box`` times as wide (2 by default), which leaves about no rollout
 unverified (Air3D: 30 % left the domain, none the wider box).
+
+One module over 300 lines: drawing, rolling out, recovering the level and recording the
+rollouts of one solver are one sequence of steps over the same state.
 """
 
 from __future__ import annotations
@@ -26,11 +29,11 @@ from typing import Any
 import numpy as np
 
 from reachbench.core.hashing import canonical_json
-from reachbench.evaluation.rollouts.outcomes import TERMS  # re-exported: the reports' wording
+from reachbench.evaluation.rollouts.outcomes import TERMS
 from reachbench.evaluation.rollouts.recentring import recentred
 from reachbench.evaluation.settings import EvaluationSettings
 
-__all__ = ["TERMS", "verify_solver"]
+__all__ = ["verify_solver"]
 
 
 def verify_solver(ctx, name: str, disturbance: str, settings: EvaluationSettings,
@@ -54,8 +57,8 @@ def verify_solver(ctx, name: str, disturbance: str, settings: EvaluationSettings
 
 def _verify(ctx, name, disturbance, settings, horizon, pool) -> dict[str, Any]:
     from reachbench.evaluation.rollouts.outcomes import problem_sense
-    from reachbench.evaluation.rollouts.simulation import (marked, sample_marked, sample_uniform, simulate,
-                                                step_count)
+    from reachbench.evaluation.rollouts.sampling import marked, sample_marked, sample_uniform
+    from reachbench.evaluation.rollouts.simulation import simulate, step_count
     from reachbench.evaluation.certify.statistics import clopper_pearson_upper
 
     system, model = ctx.system, ctx.models[name]
@@ -237,7 +240,7 @@ def _field_name(disturbance: str, name: str, reference: str | None) -> str:
 def _conservatism(model, ref_model, drawn, horizon, sense="avoid") -> float:
     """Percentage of uniformly drawn states the reference marks (safe, or able to reach)
     that the solver does not mark."""
-    from reachbench.evaluation.rollouts.simulation import marked
+    from reachbench.evaluation.rollouts.sampling import marked
 
     v_ref = np.asarray(ref_model.value(drawn, horizon), dtype=float)
     v_sol = np.asarray(model.value(drawn, horizon), dtype=float)
@@ -248,7 +251,7 @@ def _conservatism(model, ref_model, drawn, horizon, sense="avoid") -> float:
 
 
 def _add_delta_metrics(ctx, name, rec, scope, horizon, sense="avoid") -> None:
-    from reachbench.evaluation.rollouts.simulation import marked
+    from reachbench.evaluation.rollouts.sampling import marked
 
     terms = TERMS[sense]
     reference = ctx.request.reference

@@ -2,7 +2,7 @@
 
 * :func:`one_pass` -- the one-pass level (``--delta-method one-pass``, every problem
   sense): one uniform sample, rollouts from its claimed part, the level an order
-  statistic of the violators' values (:func:`~reachbench.evaluation.certify.statistics.one_pass_delta`).
+  statistic of the violators' values (:func:`~reachbench.evaluation.certify.one_pass.one_pass_delta`).
   With ``--outliers k`` (and under ``--verification l4dc2024``) ``k`` is fixed and eps
   certified from ``(N, beta, k)``; the L4DC preset adds the assured volume on
   ``volume_samples`` fresh uniform states and the eps-against-volume curve (their Fig. 2).
@@ -44,7 +44,8 @@ def one_pass(ctx, name: str, failed, settings, horizon: float, scope: dict, sens
     instead of a fresh one.
     """
     from reachbench.evaluation.rollouts.sampling import marked, sample_uniform
-    from reachbench.evaluation.certify.statistics import describe_delta, one_pass_delta, one_pass_sample_size
+    from reachbench.evaluation.certify.one_pass import one_pass_delta, one_pass_sample_size
+    from reachbench.evaluation.certify.statistics import describe_delta
 
     model = ctx.models[name]
     if reuse is not None:

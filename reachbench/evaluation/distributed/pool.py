@@ -32,7 +32,7 @@ from typing import Any
 import numpy as np
 
 from reachbench.core.errors import UsageError
-from reachbench.evaluation.distributed.shipping import cores
+from reachbench.evaluation.distributed.worker import cores
 
 log = logging.getLogger(__name__)
 
@@ -226,7 +226,7 @@ class RolloutPool:
         """
         from reachbench.core.progress import progress as make_progress
         from reachbench.evaluation.rollouts.simulation import step_count
-        from reachbench.evaluation.distributed.shipping import rollout_block
+        from reachbench.evaluation.distributed.worker import rollout_block
 
         x0 = np.ascontiguousarray(x0, dtype=float)
         if x0.ndim != 2 or x0.shape[1] != system.state_dim:

@@ -29,6 +29,9 @@ where its outcome was still open is counted as *unverified*, not as good. A syst
 without a disturbance (``narrowpassage10d``: both cars are controlled) has no
 unverified outcomes: no field plays a worst case, and the rollout is exactly the
 closed loop the controller produces, wherever it goes.
+
+One module over 300 lines: the result, the per-problem rules and the tracker that applies
+them step by step are one decision, read together.
 """
 
 from __future__ import annotations

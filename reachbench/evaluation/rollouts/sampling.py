@@ -1,7 +1,5 @@
 """Initial states of the rollouts: uniform over the domain, and rejection-sampled where
 the solver claims its good outcome (safe for avoid problems, reachable for reach problems).
-
-Re-exported by :mod:`reachbench.evaluation.rollouts.simulation`.
 """
 
 from __future__ import annotations

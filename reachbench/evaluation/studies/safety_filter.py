@@ -225,7 +225,7 @@ def scenario_study(system, model, *, samples: int, rng: np.random.Generator,
         that collided without the filter) and ``filtered_all`` (of every feasible
         start: what the filter costs where the nominal controller was fine).
     """
-    from reachbench.evaluation.rollouts.simulation import sample_uniform
+    from reachbench.evaluation.rollouts.sampling import sample_uniform
 
     duration = system.horizon if duration is None else duration
     found, drawn = [], 0

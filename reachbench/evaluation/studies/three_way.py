@@ -41,7 +41,8 @@ import numpy as np
 
 from reachbench.core.hashing import canonical_json
 from reachbench.evaluation.rollouts.recentring import recentred
-from reachbench.evaluation.rollouts.simulation import DEFAULT_DT, sample_uniform, simulate
+from reachbench.evaluation.rollouts.sampling import sample_uniform
+from reachbench.evaluation.rollouts.simulation import DEFAULT_DT, simulate
 from reachbench.evaluation.scoring.sets import share_interval
 
 log = logging.getLogger(__name__)
