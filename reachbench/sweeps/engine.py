@@ -11,15 +11,15 @@ recorded as failed); the dead run's half-built staging folder is never published
 is removed by the next run beside it. A cell that raises is recorded with its error
 and the others go on.
 
-dask is imported only here and only inside the functions, so the rest of the sweep
-(and ``reachbench --help``) works without it.
+The connection, the local workers and their environment are
+:mod:`reachbench.harness.cluster`'s, shared with the rollouts over dask. dask is imported
+only inside the functions, so the rest of the sweep (and ``reachbench --help``) works
+without it.
 """
 
 from __future__ import annotations
 
-import importlib.util
 import logging
-import os
 import secrets
 import time
 from collections.abc import Callable, Sequence
@@ -28,14 +28,10 @@ from pathlib import Path
 
 from reachbench.core.errors import UsageError
 from reachbench.core.progress import progress
+from reachbench.harness import cluster
 from reachbench.sweeps.cells import PlannedCell, reference_key, reference_request
 
 log = logging.getLogger("reachbench.progress")  # shown unless --quiet, like progress lines
-
-INSTALL = "pip install 'reachbench[sweeps]'"
-#: More local workers than this is a typo, not a machine.
-MAX_WORKERS = 1024
-
 
 @dataclass
 class CellResult:
@@ -51,18 +47,7 @@ class CellResult:
 
 def require_dask() -> None:
     """Raise a one-line :class:`UsageError` naming the install command if dask is missing."""
-    for module in ("dask", "distributed"):
-        if importlib.util.find_spec(module) is None:
-            raise UsageError(f"`reachbench sweep` runs on dask.distributed, which is not "
-                             f"installed; {INSTALL}")
-
-
-def default_workers() -> int:
-    """One worker per core this process may use."""
-    try:
-        return len(os.sched_getaffinity(0))
-    except AttributeError:  # not Linux
-        return os.cpu_count() or 1
+    cluster.require_dask("`reachbench sweep`")
 
 
 def check_workers(workers: int | None, scheduler: str | None) -> int | None:
@@ -70,34 +55,20 @@ def check_workers(workers: int | None, scheduler: str | None) -> int | None:
     if workers is not None and scheduler is not None:
         raise UsageError("--workers starts local workers; an existing cluster (--scheduler) "
                          "has its own: drop one of them")
-    if workers is not None and not 1 <= workers <= MAX_WORKERS:
-        raise UsageError(f"--workers {workers}: use 1 to {MAX_WORKERS}")
+    if workers is not None and not 1 <= workers <= cluster.MAX_WORKERS:
+        raise UsageError(f"--workers {workers}: use 1 to {cluster.MAX_WORKERS}")
     return workers
 
 
 def _connect(scheduler: str | None, workers: int | None):
     """``(client, cluster or None, local worker count or None)``."""
-    from dask.distributed import Client, LocalCluster
+    from dask.distributed import Client
 
     if scheduler is not None:
-        try:
-            return Client(scheduler, timeout="20s"), None, None
-        except (OSError, TimeoutError, ValueError) as exc:
-            raise UsageError(f"--scheduler {scheduler}: cannot connect ({exc}); start one "
-                             "with `dask scheduler` and `dask worker ADDRESS`") from None
-    import dask
-
-    from reachbench.evaluation.distributed.pool import worker_environ
-
-    n = workers or default_workers()
-    # ":0": a free port for the scheduler's HTTP routes (None still binds 8787, which a
-    # second sweep or any other dask cluster on the machine would already hold); the
-    # workers' environment without dask's MALLOC_TRIM_THRESHOLD_, which halves the speed
-    # of a training in a cell (neural.device.keep_freed_memory)
-    with dask.config.set({"distributed.nanny.pre-spawn-environ": worker_environ()}):
-        cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
-                               dashboard_address=":0", silence_logs=logging.ERROR)
-    return Client(cluster), cluster, n
+        return cluster.connect(scheduler), None, None
+    n = workers or cluster.cores()
+    local = cluster.local_cluster(n)
+    return Client(local), local, n
 
 
 def _error(future) -> str:
@@ -135,7 +106,7 @@ def run(planned: Sequence[PlannedCell], out: Path, *, scheduler: str | None = No
     if results:
         log.info("sweep: %d of %d cells finished earlier; skipped", len(results), len(planned))
     if todo:
-        client, cluster, local = _connect(scheduler, workers)
+        client, started, local = _connect(scheduler, workers)
         token = secrets.token_hex(4)  # a rerun's tasks never collide with a killed one's
         try:
             failed_refs = _references(client, todo, out, local, token)
@@ -151,8 +122,8 @@ def run(planned: Sequence[PlannedCell], out: Path, *, scheduler: str | None = No
             _collect(pending, results, len(todo), bar, on_done)
         finally:
             client.close()
-            if cluster is not None:
-                cluster.close()
+            if started is not None:
+                started.close()
     return [results[p.cell.name] for p in planned]
 
 

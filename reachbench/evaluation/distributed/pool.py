@@ -14,13 +14,13 @@ uses an existing cluster's workers (``dask scheduler``, ``dask worker ADDRESS``)
 must run the same reachbench version and find an outside system's file at the same
 path. Neither: the rollouts run in this process, as before.
 
-dask is imported only inside the functions: ``import reachbench`` and ``--help`` work
-without it.
+The connection and the local workers are :mod:`reachbench.harness.cluster`'s, shared
+with ``reachbench sweep``. dask is imported only inside the functions: ``import
+reachbench`` and ``--help`` work without it.
 """
 
 from __future__ import annotations
 
-import importlib.util
 import logging
 import math
 import multiprocessing
@@ -32,21 +32,16 @@ from typing import Any
 import numpy as np
 
 from reachbench.core.errors import UsageError
-from reachbench.evaluation.distributed.worker import cores
+from reachbench.harness import cluster
 
 log = logging.getLogger(__name__)
 
 __all__ = ["RolloutPool", "check_options", "merge", "pool_from_options"]
 
-INSTALL = "pip install 'reachbench[sweeps]'"
-#: More local workers than this is a typo (``reachbench sweep --workers``'s limit).
-MAX_WORKERS = 1024
 #: Fewer states than this per block cost more in per-step overhead than they gain.
 MIN_BLOCK = 2048
 #: Blocks per worker: early stop makes blocks uneven, a few each keep the workers busy.
 BLOCKS_PER_WORKER = 2
-#: Seconds to reach a scheduler given by ``--scheduler``.
-CONNECT_TIMEOUT = "20s"
 #: Seconds between looks at running blocks (dask's own wait ignores Ctrl-C).
 POLL = 0.05
 
@@ -59,7 +54,7 @@ def check_options(options: Mapping[str, Any], system=None) -> None:
     """Refuse bad ``--scheduler`` / ``--rollout-workers`` values in one line, before any solve.
 
     dask must be installed, the two options exclude each other, the worker count lies
-    in 1..:data:`MAX_WORKERS`, a scheduler must answer, local workers cannot be started
+    in 1..:data:`~reachbench.harness.cluster.MAX_WORKERS`, a scheduler must answer, local workers cannot be started
     from inside a sweep's worker process, and what the workers rebuild must come by a
     name: not a model handed over in Python, not a ``system`` instance of no spec.
 
@@ -72,18 +67,15 @@ def check_options(options: Mapping[str, Any], system=None) -> None:
     if scheduler is None and workers is None:
         return
     flag = "--scheduler" if scheduler is not None else "--rollout-workers"
-    for module in ("dask", "distributed"):
-        if importlib.util.find_spec(module) is None:
-            raise UsageError(f"{flag}: splitting the rollouts runs on dask.distributed, which "
-                             f"is not installed; {INSTALL}")
+    cluster.require_dask(f"{flag}: splitting the rollouts")
     if scheduler is not None and workers is not None:
         raise UsageError("--rollout-workers starts local workers; an existing cluster "
                          "(--scheduler) has its own: drop one of them")
     _check_shippable(flag, options, system)
     if workers is not None:
         if isinstance(workers, bool) or not isinstance(workers, int) or \
-                not 1 <= workers <= MAX_WORKERS:
-            raise UsageError(f"--rollout-workers {workers!r}: use 1 to {MAX_WORKERS}")
+                not 1 <= workers <= cluster.MAX_WORKERS:
+            raise UsageError(f"--rollout-workers {workers!r}: use 1 to {cluster.MAX_WORKERS}")
         if multiprocessing.current_process().daemon:
             raise UsageError("--rollout-workers: this run is itself a worker process (a sweep "
                              "cell), which cannot start workers; use --scheduler ADDRESS")
@@ -91,7 +83,7 @@ def check_options(options: Mapping[str, Any], system=None) -> None:
     if not isinstance(scheduler, str) or not scheduler.strip():
         raise UsageError(f"--scheduler {scheduler!r}: give a scheduler's address, "
                          "e.g. tcp://10.0.0.5:8786")
-    client = _connect_scheduler(scheduler)
+    client = cluster.connect(scheduler)
     try:
         if not client.scheduler_info().get("workers"):
             raise UsageError(f"--scheduler {scheduler}: the cluster has no workers; start "
@@ -112,17 +104,6 @@ def _check_shippable(flag: str, options: Mapping[str, Any], system) -> None:
         raise UsageError(f"{flag}: system {system.name!r} came by no name or spec (an "
                          "instance handed over in Python), so workers cannot re-create it; "
                          "give it as FILE.py:CLASS or MODULE:CLASS, or drop the option")
-
-
-def _connect_scheduler(address: str):
-    from dask.distributed import Client
-
-    try:
-        return Client(address, timeout=CONNECT_TIMEOUT)
-    except (OSError, TimeoutError, ValueError, TypeError) as exc:
-        text = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-        raise UsageError(f"--scheduler {address}: cannot connect ({text}); start one with "
-                         "`dask scheduler` and `dask worker ADDRESS`") from None
 
 
 def pool_from_options(options: Mapping[str, Any]) -> "RolloutPool | None":
@@ -165,20 +146,17 @@ class RolloutPool:
         if self._client is not None:
             return self._client
         if self.scheduler is not None:
-            self._client = _connect_scheduler(self.scheduler)
+            self._client = cluster.connect(self.scheduler)
         else:
-            import dask
-            from dask.distributed import Client, LocalCluster
+            from dask.distributed import Client
 
-            n = self.workers or cores()
+            n = self.workers or cluster.cores()
             # workers log only what is fatal: a heartbeat that meets the closing scheduler
             # is no news, and a block's error reaches this process as its exception
-            with dask.config.set({"distributed.nanny.pre-spawn-environ": worker_environ()}):
-                self._cluster = LocalCluster(n_workers=n, threads_per_worker=1,
-                                             processes=self.processes, dashboard_address=":0",
-                                             silence_logs=logging.CRITICAL)
+            self._cluster = cluster.local_cluster(n, processes=self.processes,
+                                                  quiet=logging.CRITICAL)
             self._client = Client(self._cluster)
-            self._threads = max(1, cores() // n) if self.processes else 1
+            self._threads = max(1, cluster.cores() // n) if self.processes else 1
         return self._client
 
     def size(self) -> int:
@@ -260,17 +238,6 @@ class RolloutPool:
                  "so far)", n, blocks, self.size(), time.perf_counter() - started,
                  self.worker_cpu_s)
         return merge(parts)
-
-
-def worker_environ() -> dict[str, Any]:
-    """dask's environment of a new worker process less ``MALLOC_TRIM_THRESHOLD_``: with it
-    set, :func:`neural.device.keep_freed_memory` leaves the allocator alone, and every
-    freed activation of a network query is unmapped and zeroed again (2x the time)."""
-    import dask
-
-    env = dict(dask.config.get("distributed.nanny.pre-spawn-environ", default={}) or {})
-    env.pop("MALLOC_TRIM_THRESHOLD_", None)
-    return env
 
 
 def _finished(futures):

@@ -11,6 +11,7 @@ from collections import OrderedDict
 from typing import Any
 
 from reachbench.evaluation.distributed.shipping import kinds, unpack
+from reachbench.harness.cluster import cores
 
 __all__ = ["rollout_block"]
 
@@ -18,14 +19,6 @@ _REBUILT: OrderedDict[str, list[Any]] = OrderedDict()
 _LOCK = threading.Lock()
 #: Payloads a worker keeps rebuilt (one verification's fields at a time, and the next).
 KEEP = 2
-
-
-def cores() -> int:
-    """The cores this process may use."""
-    try:
-        return len(os.sched_getaffinity(0))
-    except AttributeError:  # not Linux
-        return os.cpu_count() or 1
 
 
 def _rebuilt(token: str, payload: dict[str, Any]) -> list[Any]:
