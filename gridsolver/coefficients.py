@@ -150,12 +150,3 @@ def affine_tables(system, grid, dtype, with_obstacle: bool) -> AffineTables:
         d_nodal=d_nodal,
     )
 
-
-def max_cfl_rate(system, grid) -> float:
-    """``max_x sum_i alpha_i(x) / dx_i`` with the costate-independent bound."""
-    x = grid.components(sparse=True)
-    alphas = system.dissipation_bounds(x, np)
-    rate = 0.0
-    for a, h in zip(alphas, grid.spacings):
-        rate = rate + np.asarray(a, dtype=np.float64) / h
-    return float(np.max(np.broadcast_to(rate, grid.shape))) if np.ndim(rate) else float(rate)

@@ -23,6 +23,7 @@ from typing import Any
 import numba
 import numpy as np
 
+from reachbench.core.cfl import max_cfl_rate, steps_between
 from reachbench.core.errors import Diverged, UsageError
 from reachbench.core.grid import Grid
 from reachbench.core.systems import AbstractSystem, ControlAffineSystem
@@ -30,8 +31,7 @@ from reachbench.core.value import ValueFunction
 
 from . import kernels
 from .codegen import KernelSpec, load_kernel
-from .coefficients import affine_tables, max_cfl_rate
-from .steps import steps_between
+from .coefficients import affine_tables
 from .memory import check_memory
 from .settings import PROBLEMS, SolverSettings
 

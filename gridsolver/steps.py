@@ -1,21 +1,17 @@
 """How many time steps a solve takes, and about how long, known before it starts.
 
-The CFL rule fixes the step ``dt_max = cfl / max_x sum_i alpha_i(x) / dx_i`` before
-the first step, so the step count (and, at a measured rate, the time) of a solve is
-known up front. A system whose speeds are absurd (``--set v_e=1e9``) would otherwise
-run for hours before anything said so.
+The CFL rule (:mod:`reachbench.core.cfl`) fixes the step before the first step, so the
+step count (and, at a measured rate, the time) of a solve is known up front. A system
+whose speeds are absurd (``--set v_e=1e9``) would otherwise run for hours before anything
+said so.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
 
-import numpy as np
-
+from reachbench.core.cfl import count_steps
 from reachbench.core.errors import ResourceError
-
-from .coefficients import max_cfl_rate
 
 #: Default limit on the steps of one solve (Air3D on 101^3 takes 650).
 DEFAULT_MAX_STEPS = 100_000
@@ -25,24 +21,6 @@ DEFAULT_MAX_STEPS = 100_000
 #: 650 steps x 3 stages x 1.03 M nodes). The cost grows about linearly with the
 #: dimension (one stencil per axis); float32 is about twice as fast.
 NS_PER_NODE_STAGE_3D = {"first": 3.0, "eno2": 4.3, "weno3": 6.9, "weno5": 10.0}
-
-
-def steps_between(span: float, dt_max: float) -> int:
-    """Equal steps no longer than ``dt_max`` that cover ``span`` (at least one)."""
-    return max(1, math.ceil(span / dt_max - 1e-12))
-
-
-def count_steps(system, grid, times: Sequence[float], cfl: float) -> int:
-    """Total time steps of a solve saving at ``times`` (an interval is split evenly)."""
-    with np.errstate(over="ignore", invalid="ignore"):  # absurd speeds: inf, refused below
-        rate = max_cfl_rate(system, grid)
-    if not math.isfinite(rate):
-        return math.inf
-    dt_max = cfl / rate if rate > 0 else math.inf
-    spans = [float(b - a) / dt_max for a, b in zip(times[:-1], times[1:])]
-    if not all(math.isfinite(n) for n in spans):  # an absurd horizon: refused by the caller
-        return math.inf
-    return sum(steps_between(float(b - a), dt_max) for a, b in zip(times[:-1], times[1:]))
 
 
 def estimated_seconds(grid, settings, steps: int) -> float:

@@ -130,12 +130,12 @@ def _rms(d):
 
 @needs_peers
 def test_same_time_steps_agree_to_round_off(tmp_path):
+    from reachbench.core.cfl import max_cfl_rate
     from reachbench.core.grid import Grid
     from reachbench.core.systems import make_system
-    from reachbench.harness.runners import hj
 
     system = make_system("air3d")
-    dt = 0.75 / hj.cfl_rate(system, Grid.for_system(system, 21))
+    dt = 0.75 / max_cfl_rate(system, Grid.for_system(system, 21))
     n_times = 21  # 20 intervals of 0.5 dt: one step each, for both solvers
     peer, grid, _ = _both(tmp_path, "air3d", 21, "low", times=n_times, horizon=10 * dt)
     assert np.abs(peer - grid).max() <= 1e-12

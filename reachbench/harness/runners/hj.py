@@ -27,6 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
+from reachbench.core import cfl
 from reachbench.core.errors import Diverged, ResourceError, UsageError
 from reachbench.core.hashing import digest, source_hash, system_source_hash
 from reachbench.core.systems import ControlAffineSystem, spec_entry
@@ -117,25 +118,12 @@ def check_memory(request) -> int:
     return need
 
 
-def cfl_rate(system, grid) -> float:
-    """``max_x sum_i alpha_i(x) / dx_i``: hj_reachability's step bound is ``cfl / rate``."""
-    with np.errstate(over="ignore", invalid="ignore"):
-        alphas = system.dissipation_bounds(grid.components(sparse=True), np)
-        rate = sum(np.asarray(a, dtype=float) / h for a, h in zip(alphas, grid.spacings))
-        return float(np.max(rate))
-
-
 def count_steps(request) -> float | int:
-    """hj_reachability's steps: full CFL steps, then the rest of each saved interval."""
-    rate = cfl_rate(request.system, request.grid)
-    if not math.isfinite(rate):
-        return math.inf
-    dt = float(request.options.get("cfl", 0.75)) / rate if rate > 0 else math.inf
-    with np.errstate(over="ignore", invalid="ignore"):
-        spans = np.diff(np.asarray(request.times, dtype=float)) / dt
-    if not np.all(np.isfinite(spans)):
-        return math.inf
-    return int(np.sum(np.maximum(1, np.ceil(spans - 1e-12))))
+    """hj_reachability's steps: full CFL steps of ``cfl / rate``, then the rest of each saved
+    interval -- the count of :func:`reachbench.core.cfl.count_steps` at the run's ``--cfl``."""
+    return cfl.count_steps(request.system, request.grid,
+                           [float(t) for t in request.times],
+                           float(request.options.get("cfl", 0.75)))
 
 
 def check_steps(request) -> float:
