@@ -11,7 +11,6 @@ from typing import Any
 from reachbench.core.systems import AbstractSystem
 from reachbench.core.value import ValueFunction
 from reachbench.harness.manifest import base_manifest
-from reachbench.harness.spec import RunSpec
 from reachbench.harness.store import ResultStore
 
 log = logging.getLogger(__name__)
@@ -46,9 +45,14 @@ class SolverRecord:
 
 
 class RunContext:
-    """Shared state of a run: its staging folder, metric rows and value functions."""
+    """Shared state of a run: its staging folder, metric rows and value functions.
 
-    def __init__(self, request: RunSpec, staging: Path) -> None:
+    ``request`` is the run's :class:`~reachbench.harness.spec.RunSpec` (not imported here:
+    the spec resolves its reference with :mod:`reachbench.harness.references`, whose
+    runners build on this context).
+    """
+
+    def __init__(self, request: Any, staging: Path) -> None:
         self.request = request
         self.staging = staging
         self.rows: list[dict[str, Any]] = []

@@ -27,7 +27,7 @@ import numpy as np
 from reachbench.core.errors import UsageError
 from reachbench.core.grid import Grid
 from reachbench.core.systems import AbstractSystem
-from reachbench.harness import reference_plan as references
+from reachbench.harness import references
 from reachbench.harness.runfolder import check_out, check_results
 
 #: Every run option and its default (``None``: decided by the solver, the system or

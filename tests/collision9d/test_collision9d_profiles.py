@@ -24,7 +24,7 @@ def test_refinements_name_real_fields_and_overrides_still_win():
 
 def test_the_default_reference_is_the_pairwise_bound_a_warm_start_needs():
     from reachbench.core.systems import make_system
-    from reachbench.harness.reference_plan import plan
+    from reachbench.harness.references import plan
 
     # quick as it is (measured better than its warm-started variant so far)
     assert resolve("quick", system="collision9d") == PROFILES["quick"]

@@ -9,7 +9,7 @@ import pytest
 from reachbench.core.systems import make_system
 from reachbench.evaluation.studies.three_way import (CAVEAT, METRICS, evaluate_three_way,
                                                      region_mask, roll_out_both, three_way_region)
-from reachbench.harness.reference_plan import ReferencePlan
+from reachbench.harness.references import ReferencePlan
 
 T = 1.0
 

@@ -15,7 +15,7 @@ from reachbench.cli import main
 from reachbench.core.bounds import Bound, BoundValue, certain_errors
 from reachbench.core.projection import ProjectedValue
 from reachbench.core.systems import make_system
-from reachbench.harness.reference_plan import plan
+from reachbench.harness.references import plan
 
 
 class _Closed:

@@ -9,7 +9,7 @@ from reachbench.core.grid import Grid
 from reachbench.core.projection import ProjectedValue
 from reachbench.core.systems import make_system
 from reachbench.core.value import ValueFunction
-from reachbench.harness.reference_plan import plan
+from reachbench.harness.references import plan
 
 
 def test_the_default_reference_is_the_grid_or_the_systems_projection():
