@@ -15,6 +15,7 @@ import numpy as np
 import torch
 
 from reachbench.core.errors import ResourceError
+from reachbench.core.models import AbstractValueModel
 from reachbench.core.value import ValueFunction
 
 from . import fused
@@ -31,7 +32,7 @@ GRAD_BATCH = 4096
 VALUE_BATCH = 4096
 
 
-class NeuralValue:
+class NeuralValue(AbstractValueModel):
     """V(x, tau) of a :class:`ValueModel`, queried with numpy arrays in batches.
 
     Parameters
@@ -66,6 +67,8 @@ class NeuralValue:
     axes: ``"nan"`` (like the grid's interpolant), ``"clamp"`` to the box, or
     ``"extrapolate"`` (evaluate the network anyway).
     """
+
+    outside = "nan"  # the network was trained on the domain only
 
     def __init__(self, model: ValueModel, batch_size: int = VALUE_BATCH,
                  threads: int | None = None, project: bool = True,

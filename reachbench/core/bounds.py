@@ -22,10 +22,11 @@ bound, a bound proves nothing.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 
+from reachbench.core.models import AbstractValueModel
 from reachbench.core.projection import Projection
 
 SIDES = ("inner", "outer")
@@ -64,7 +65,7 @@ class Bound:
             raise ValueError(f"Bound {self.name!r}: member names repeat: {names}")
 
 
-class BoundValue:
+class BoundValue(AbstractValueModel):
     """The bound ``B`` as a value function: members' values combined by ``min`` or ``max``.
 
     Parameters
@@ -77,6 +78,9 @@ class BoundValue:
     names : sequence of str, optional
         The members' names (for :meth:`member_values` columns).
     """
+
+    #: Its members' rule (projections): the bound answers wherever a member's image goes.
+    outside: ClassVar[str] = "clamp"
 
     def __init__(self, members, side: str, names=None) -> None:
         if side not in SIDES:

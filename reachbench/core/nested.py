@@ -9,14 +9,18 @@ so that a trajectory is only *unverified* when it leaves the larger box too
 
 from __future__ import annotations
 
+from typing import ClassVar
+
 import numpy as np
+
+from reachbench.core.models import AbstractValueModel
 
 #: Cells of the fine grid next to its box's edge that defer to the outer solve: the fine
 #: solution's edge nodes rest on extrapolated boundary values, the outer one's do not.
 EDGE_CELLS = 3
 
 
-class NestedValue:
+class NestedValue(AbstractValueModel):
     """``inner`` where a state is inside its box (less :data:`EDGE_CELLS` cells), else ``outer``.
 
     Parameters
@@ -24,6 +28,9 @@ class NestedValue:
     inner, outer : ValueFunction
         Grid solutions of the same game (same axes); ``outer``'s box holds ``inner``'s.
     """
+
+    #: Beyond the outer box a rollout is unverified anyway; the field still answers there.
+    outside: ClassVar[str] = "clamp"
 
     def __init__(self, inner, outer) -> None:
         gi, go = inner.grid, outer.grid

@@ -13,9 +13,11 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
+
+from reachbench.core.models import AbstractValueModel
 
 #: Central-difference step of the map's Jacobian (the maps are smooth and cheap).
 _EPS = 1e-6
@@ -69,7 +71,7 @@ class Projection:
         return np.stack(cols, axis=-1)
 
 
-class ProjectedValue:
+class ProjectedValue(AbstractValueModel):
     """A low system's value function seen from the high system: ``V(x) = V_low(phi(x))``.
 
     Parameters
@@ -80,6 +82,9 @@ class ProjectedValue:
     projection : Projection
         The map.
     """
+
+    #: The image of a domain state may leave the low grid's box; the reference answers there.
+    outside: ClassVar[str] = "clamp"
 
     def __init__(self, low: Any, projection: Projection) -> None:
         self.low = low

@@ -7,21 +7,25 @@ import json
 import os
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 
 from reachbench.core.grid import Grid
 from reachbench.core.io import atomic_open
+from reachbench.core.models import AbstractValueModel
 
 
 @dataclass(frozen=True, eq=False)
-class ValueFunction:
+class ValueFunction(AbstractValueModel):
     """V(x, tau) sampled on ``grid`` at increasing times-to-go ``times``.
 
     ``values`` has shape ``(len(times), *grid.shape)``. Between saved times the
     value is interpolated linearly in time; in space multilinearly (periodic-aware).
     """
+
+    #: No value beyond the grid's box: the solution says nothing there.
+    outside: ClassVar[str] = "nan"
 
     values: np.ndarray
     times: np.ndarray

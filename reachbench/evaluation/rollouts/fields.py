@@ -8,17 +8,22 @@ asks it for both players' fields.
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 
+from reachbench.core.models import AbstractValueModel
 
-class GridGradient:
+
+class GridGradient(AbstractValueModel):
     """``gradient(x, tau)`` of a :class:`~reachbench.core.value.ValueFunction` for rollouts.
 
     Same numbers as ``vf.gradient(x, tau, outside="clamp")``, computed with the
     fused two-slice kernel of :mod:`reachbench.evaluation.rollouts.kernels`.
     """
+
+    #: The kernels clamp to the grid's box, value and gradient alike.
+    outside: ClassVar[str] = "clamp"
 
     def __init__(self, vf) -> None:
         from reachbench.evaluation.rollouts import kernels as rollout_kernels
@@ -52,8 +57,10 @@ class GridGradient:
         return out.reshape(lead)
 
 
-class NestedGradient:
+class NestedGradient(AbstractValueModel):
     """:class:`~reachbench.core.nested.NestedValue` with the fused kernel on both grids."""
+
+    outside: ClassVar[str] = "clamp"  # the nested pair's own
 
     def __init__(self, nested) -> None:
         self.nested = nested
@@ -79,8 +86,10 @@ class NestedGradient:
         return self.nested.value(x, tau)
 
 
-class _FastLow:
+class _FastLow(AbstractValueModel):
     """A low grid solution under a projection, its clamped gradients from the fused kernel."""
+
+    outside: ClassVar[str] = "clamp"  # the projection's, which asks for it
 
     def __init__(self, vf) -> None:
         self.vf, self.grid, self.times = vf, vf.grid, vf.times

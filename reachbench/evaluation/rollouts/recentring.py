@@ -15,8 +15,10 @@ from typing import Any
 
 import numpy as np
 
+from reachbench.core.models import AbstractValueModel
 
-class Recentred:
+
+class Recentred(AbstractValueModel):
     """``model`` queried at ``system.recentre(x)``: the same situation moved into its box.
 
     :meth:`extrapolated` tells the rollouts where even the moved state lies beyond
@@ -25,6 +27,11 @@ class Recentred:
 
     def __init__(self, model, system) -> None:
         self.model, self.system = model, system
+
+    @property
+    def outside(self) -> str:
+        """The wrapped model's rule: it answers every query."""
+        return self.model.outside
 
     def value(self, x, tau, **kw):
         return self.model.value(self.system.recentre(x), tau, **kw)

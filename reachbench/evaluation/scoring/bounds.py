@@ -22,6 +22,7 @@ import numpy as np
 from reachbench.core.bounds import certain_errors
 from reachbench.core.hashing import canonical_json
 from reachbench.evaluation.scoring.sets import share_interval
+from reachbench.evaluation.scoring.values import REFERENCE_OUTSIDE
 
 
 def error_bar(estimates, keys, tau: float) -> tuple[float, str]:
@@ -71,7 +72,7 @@ def score_bound(ctx, name: str, model, bound_model, states, times, side: str,
     n = states.shape[0]
     for tau in times:
         v = np.asarray(model.value(states, tau), dtype=float)
-        b = np.asarray(bound_model.value(states, tau), dtype=float)
+        b = np.asarray(bound_model.value(states, tau, outside=REFERENCE_OUTSIDE), dtype=float)
         e = float(bars[tau])
         c = certain_errors(b, v, side, e)
         of_set = c["decided"] if side == "inner" else c["marked"]

@@ -4,6 +4,11 @@ from __future__ import annotations
 
 from reachbench.core.hashing import canonical_json
 
+#: The rule scores on sampled states ask of a reference (:mod:`reachbench.core.models`):
+#: the states lie in the domain box, but a projection's or a bound's image of one may
+#: leave its low grid's box, and a NaN there would drop the state from every score.
+REFERENCE_OUTSIDE = "clamp"
+
 
 # -- value and BRT errors -------------------------------------------------------------------
 def score_values(ctx, name: str, vf, ref, times, band_width: float) -> None:
@@ -50,7 +55,7 @@ def score_samples(ctx, name: str, model, ref_model, states, times, band_width: f
     n = states.shape[0]
     for tau in times:
         a = np.asarray(model.value(states, tau), dtype=float)
-        r = np.asarray(ref_model.value(states, tau), dtype=float)
+        r = np.asarray(ref_model.value(states, tau, outside=REFERENCE_OUTSIDE), dtype=float)
         full = value_errors(r, a)
         band = value_errors(r, a, mask=boundary_band(r, band_width))
         for key in ("mse", "mae", "max_error"):
