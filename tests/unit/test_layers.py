@@ -3,6 +3,9 @@
 core <- solvers (gridsolver, neural) <- harness <- evaluation <- reporting <- the command
 line. Every import counts, those inside functions included: a lazy import is still a
 dependency (the circle evaluation -> runners/grid -> runner -> evaluation was lazy).
+The rooms inside a layer count as the layer (``reachbench.evaluation.scoring`` is
+evaluation's); ``reachbench.harness.cluster`` is the one dask set-up, for the sweeps and
+the evaluation's rollouts alike.
 """
 
 import ast
@@ -78,10 +81,10 @@ def _layer(module: str) -> tuple[str, int]:
     raise AssertionError(f"{module} belongs to no layer; place it in one of {sorted(LAYERS)}")
 
 
-@pytest.mark.parametrize("module", sorted(MODULES))
-def test_imports_point_down_the_layers(module):
+def _check_layers(module: str, targets) -> None:
+    """Fail on an import of ``module`` that points up the layers or reaches into a solver."""
     here, level = _layer(module)
-    for target in GRAPH[module]:
+    for target in targets:
         there, target_level = _layer(target)
         assert target_level <= level, f"{module} ({here}) imports {target} ({there}), a layer above"
         if level == 1 and target_level == 1:
@@ -90,6 +93,32 @@ def test_imports_point_down_the_layers(module):
             assert module == SOLVER_RUNNERS[there], (
                 f"{module} imports the solver {target}; only its runner "
                 f"{SOLVER_RUNNERS[there]} may")
+
+
+@pytest.mark.parametrize("module", sorted(MODULES))
+def test_imports_point_down_the_layers(module):
+    _check_layers(module, GRAPH[module])
+
+
+@pytest.mark.parametrize("module, target", [
+    ("reachbench.core.value", "reachbench.evaluation.scoring.metrics"),
+    ("reachbench.harness.cluster", "reachbench.evaluation.distributed.pool"),
+    ("reachbench.evaluation.rollouts.simulation", "reachbench.reporting.report"),
+    ("reachbench.evaluation.certify.controller", "reachbench.sweeps.engine"),
+    ("reachbench.harness.references", "gridsolver.solver"),
+])
+def test_the_checker_fails_on_an_upward_import(module, target):
+    """Guard the guard: a synthetic import up the layers (or into a solver) is refused,
+    from the evaluation's rooms as from any module."""
+    assert module in MODULES and target in MODULES
+    with pytest.raises(AssertionError, match="a layer above|only its runner"):
+        _check_layers(module, {target})
+
+
+def test_one_dask_set_up_serves_the_sweeps_and_the_rollouts():
+    assert _layer("reachbench.harness.cluster") == ("reachbench.harness", 2)
+    for user in ("reachbench.sweeps.engine", "reachbench.evaluation.distributed.pool"):
+        assert "reachbench.harness.cluster" in GRAPH[user], user
 
 
 def test_no_import_circles():
