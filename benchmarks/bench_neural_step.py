@@ -28,7 +28,7 @@ def _child(profile: str, steps: int, warmup: int, threads: int) -> None:
 
     import neural
     from neural.device import keep_freed_memory
-    from neural.trainer import _Run
+    from neural.training.trainer import _Run
     from reachbench.core.systems import make_system
 
     tuned = keep_freed_memory()

@@ -51,7 +51,7 @@ def load_model(results: Path):
     from reachbench.core.systems import make_system
 
     if RUN_9D.is_dir():
-        from neural.deepreach_run import load_run_folder
+        from neural.io.deepreach.folder import load_run_folder
 
         run = load_run_folder(RUN_9D)
         return run.model, make_system(run.system_name, run.overrides), "multivehicle9d (published)"

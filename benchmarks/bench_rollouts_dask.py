@@ -41,7 +41,7 @@ def main() -> None:
 
     import torch
 
-    from neural.forms import ModelSpec, ValueModel
+    from neural.network.forms import ModelSpec, ValueModel
     from neural.inference import NeuralValue
     from reachbench import make_system
     from reachbench.evaluation.distributed import RolloutPool

@@ -18,9 +18,9 @@ from pathlib import Path
 
 def main() -> None:
     import neural
-    from neural.checkpoint import CHECKPOINT, load_checkpoint, save_model
-    from neural.config import TrainingConfig
-    from neural.trainer import model_config
+    from neural.io.checkpoint import CHECKPOINT, load_checkpoint, save_model
+    from neural.training.config import TrainingConfig
+    from neural.training.trainer import model_config
     from reachbench.core.systems import make_system
 
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])

@@ -13,15 +13,15 @@ Importing this package imports torch; :mod:`reachbench` imports it only when a
 run asks for the neural solver.
 """
 
-from .config import TrainingConfig
-from .deepreach_checkpoint import DeepReachNormalisation, load_deepreach, to_deepreach_state_dict
-from .forms import ModelSpec, ValueModel, value_and_derivatives
+from .training.config import TrainingConfig
+from .io.deepreach.weights import DeepReachNormalisation, load_deepreach, to_deepreach_state_dict
+from .network.forms import ModelSpec, ValueModel, value_and_derivatives
 from .inference import NeuralValue
-from .loading import load_native
-from .losses import hji_residual
-from .profiles import PROFILES
-from .profiles import resolve as resolve_profile
-from .trainer import TrainResult, build_model, train
+from .io.native import load_native
+from .training.losses import hji_residual
+from .training.profiles import PROFILES
+from .training.profiles import resolve as resolve_profile
+from .training.trainer import TrainResult, build_model, train
 
 __all__ = ["PROFILES", "DeepReachNormalisation", "ModelSpec", "NeuralValue", "TrainResult",
            "TrainingConfig", "ValueModel", "build_model", "hji_residual", "load_deepreach",

@@ -17,8 +17,8 @@ import torch
 from reachbench.core.errors import ResourceError
 from reachbench.core.value import ValueFunction
 
-from . import fused
-from .forms import ValueModel, value_and_derivatives
+from .network import fused
+from .network.forms import ValueModel, value_and_derivatives
 from .device import keep_freed_memory, torch_threads
 
 OUTSIDE = ("nan", "clamp", "extrapolate")

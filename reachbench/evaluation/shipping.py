@@ -6,7 +6,7 @@ numpy arrays -- and :func:`unpack` rebuilds the same objects from it in a worker
 process. No object of the run is pickled, and nothing a user handed over (a file, a
 module) travels: a worker re-creates a system from its name or spec and parameters
 (:func:`reachbench.core.systems.make_system`), a grid value function from its arrays, a
-network from its :class:`neural.forms.ModelSpec` and weights, and projections by their
+network from its :class:`neural.network.forms.ModelSpec` and weights, and projections by their
 name from the system they belong to. Shared objects stay shared (the rollouts compare
 fields by identity: the grid's own controller against the grid reference).
 

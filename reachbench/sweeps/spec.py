@@ -299,5 +299,5 @@ def flags(spec: SweepSpec, cell: Cell, run_options: Mapping[str, str],
             raise UsageError(f"{spec.path}: [{table}] {key}: not a `reachbench run` option, a "
                              f"parameter of {spec.system} or a training setting; see "
                              "`reachbench run --help`, `reachbench list systems` and the "
-                             "profiles in neural/profiles.py")
+                             "profiles in neural/training/profiles.py")
     return out

@@ -1,6 +1,6 @@
 """The 9-D game's refinements of the training profiles."""
 
-from neural.profiles import PROFILES, SYSTEM_PROFILES, resolve
+from neural.training.profiles import PROFILES, SYSTEM_PROFILES, resolve
 
 
 def test_paper_is_the_papers_schedule_for_the_9d_game():

@@ -55,8 +55,8 @@ class AsModule(torch.nn.Module):
 @pytest.fixture(scope="module")
 def setup(tmp_path_factory):
     from neural import ModelSpec, ValueModel
-    from neural.checkpoint import save_model
-    from neural.trainer import model_config
+    from neural.io.checkpoint import save_model
+    from neural.training.trainer import model_config
 
     from reachbench.core.systems import make_system
 

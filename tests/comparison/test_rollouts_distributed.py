@@ -189,7 +189,7 @@ def test_the_pairwise_bound_of_the_9d_game_travels_recentred():
 
 def test_a_network_travels_as_its_spec_and_weights():
     torch = pytest.importorskip("torch")
-    from neural.forms import ModelSpec, ValueModel
+    from neural.network.forms import ModelSpec, ValueModel
     from neural.inference import NeuralValue
 
     torch.manual_seed(0)

@@ -6,8 +6,8 @@ import pytest
 import torch
 
 import neural
-from neural import fused
-from neural.forms import value_and_derivatives
+from neural.network import fused
+from neural.network.forms import value_and_derivatives
 from neural.inference import NeuralValue
 from reachbench.core.systems import make_system
 

@@ -9,9 +9,9 @@ import pytest
 import torch
 
 import neural
-import neural.trainer
-from neural.checkpoint import CHECKPOINT, CONFIG, LOG, MODEL, load_checkpoint
-from neural.losses import LossTerms
+import neural.training.trainer
+from neural.io.checkpoint import CHECKPOINT, CONFIG, LOG, MODEL, load_checkpoint
+from neural.training.losses import LossTerms
 from reachbench.core.errors import TrainingDiverged, UsageError
 from reachbench.harness.context import RunContext
 from reachbench.harness.spec import RunSpec
@@ -161,13 +161,13 @@ def test_a_user_checkpoint_is_checked_against_its_recorded_hash(tmp_path):
 
 
 def test_divergence_before_the_first_checkpoint_names_none(tmp_path, monkeypatch):
-    real = neural.trainer.training_loss
+    real = neural.training.trainer.training_loss
 
     def poisoned(*args, **kwargs):
         terms = real(*args, **kwargs)
         return LossTerms(terms.total * float("nan"), terms.pde, terms.boundary)
 
-    monkeypatch.setattr(neural.trainer, "training_loss", poisoned)
+    monkeypatch.setattr(neural.training.trainer, "training_loss", poisoned)
     config = neural.resolve_profile("ci", {"steps": "30", "checkpoint_every": "20"})
     with pytest.raises(TrainingDiverged) as info:
         neural.train(make_system("integrator1d"), config, tmp_path, seed=0)

@@ -7,7 +7,7 @@ import pytest
 import torch
 
 import neural
-from neural.forms import ModelSpec, ValueModel
+from neural.network.forms import ModelSpec, ValueModel
 from reachbench.core.errors import UsageError
 from reachbench.core.systems import make_system
 

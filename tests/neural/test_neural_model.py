@@ -8,10 +8,10 @@ import pytest
 import torch
 
 import neural
-from neural import fused
-from neural.forms import value_and_derivatives
-from neural.losses import hji_residual, training_loss
-from neural.model import MLP
+from neural.network import fused
+from neural.network.forms import value_and_derivatives
+from neural.training.losses import hji_residual, training_loss
+from neural.network.model import MLP
 from reachbench.core.errors import UsageError
 from reachbench.core.systems import Integrator1D, make_system
 

@@ -161,9 +161,10 @@ def test_cache_key_covers_exactly_the_training_modules():
     from reachbench.harness.runners.neural import TRAINING_MODULES
 
     package = Path(neural.__file__).parent
-    modules = {p.stem for p in package.glob("*.py")} - {"__init__"}
+    modules = {".".join(p.relative_to(package).with_suffix("").parts)
+               for p in package.rglob("*.py") if p.name != "__init__.py"}
     assert set(TRAINING_MODULES) <= modules
-    weights_free = {"inference", "loading", "checkpoint", "deepreach_checkpoint", "device",
-                    "deepreach_run", "deepreach_dynamics", "deepreach_load", "safe_pickle",
-                    "boundary_check"}
+    weights_free = {"inference", "io.native", "io.checkpoint", "io.deepreach.weights", "device",
+                    "io.deepreach.folder", "io.deepreach.classes", "io.deepreach.build",
+                    "io.deepreach.safe_pickle", "boundary_check"}
     assert modules - set(TRAINING_MODULES) == weights_free

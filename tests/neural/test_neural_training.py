@@ -8,9 +8,9 @@ import pytest
 import torch
 
 import neural
-import neural.trainer
-from neural.checkpoint import CHECKPOINT, CONFIG, LOG, MODEL, load_checkpoint
-from neural.losses import LossTerms
+import neural.training.trainer
+from neural.io.checkpoint import CHECKPOINT, CONFIG, LOG, MODEL, load_checkpoint
+from neural.training.losses import LossTerms
 from reachbench.core.errors import TrainingDiverged, UsageError
 from reachbench.core.systems import make_system
 
@@ -110,7 +110,7 @@ def test_resume_refuses_a_checkpoint_of_another_configuration(tmp_path):
 def test_nan_loss_stops_training_and_keeps_the_last_good_checkpoint(tmp_path, monkeypatch):
     system = make_system("integrator1d")
     config = neural.resolve_profile("ci", SMALL)
-    real = neural.trainer.training_loss
+    real = neural.training.trainer.training_loss
     calls = []
 
     def poisoned(*args, **kwargs):
@@ -120,14 +120,14 @@ def test_nan_loss_stops_training_and_keeps_the_last_good_checkpoint(tmp_path, mo
             return LossTerms(terms.total * float("nan"), terms.pde, terms.boundary)
         return terms
 
-    monkeypatch.setattr(neural.trainer, "training_loss", poisoned)
+    monkeypatch.setattr(neural.training.trainer, "training_loss", poisoned)
     with pytest.raises(TrainingDiverged, match=r"step 46: the loss is nan.*\(step 40\)"):
         neural.train(system, config, tmp_path, seed=0)
     state = load_checkpoint(tmp_path / CHECKPOINT)
     assert state["step"] == 40
     assert all(torch.isfinite(t).all() for t in state["model"].values())
     assert not (tmp_path / MODEL).exists()
-    monkeypatch.setattr(neural.trainer, "training_loss", real)
+    monkeypatch.setattr(neural.training.trainer, "training_loss", real)
     finished = neural.train(system, config, tmp_path, seed=0, resume=True)
     assert finished.resumed_from == 40 and finished.steps == 60
 

@@ -17,7 +17,7 @@ import pytest
 import torch
 
 import neural
-from neural.losses import sense, sign_weights, step_weights, training_loss
+from neural.training.losses import sense, sign_weights, step_weights, training_loss
 from reachbench.core.errors import UsageError
 from reachbench.core.systems import make_system
 

@@ -174,7 +174,7 @@ def test_a_wrong_normalisation_stops_the_run_at_the_boundary_check(tmp_path, cap
 
 # -- what loads, loads as the folder says -----------------------------------------------------
 def test_the_folder_decides_system_form_and_normalisation(tmp_path):
-    from neural.deepreach_run import load_run_folder
+    from neural.io.deepreach.folder import load_run_folder
 
     run = make_run(tmp_path / "run", {"set_mode": "reach", "velocity": 0.5}, epochs=(100,))
     loaded = load_run_folder(run)
@@ -190,7 +190,7 @@ def test_the_folder_decides_system_form_and_normalisation(tmp_path):
 
 
 def test_per_layer_activations_are_read_from_the_options(tmp_path):
-    from neural.deepreach_run import load_run_folder
+    from neural.io.deepreach.folder import load_run_folder
 
     run = make_run(tmp_path / "run", {"num_hl": 2, "model": "relu,sine,relu"},
                    state_dict=_state_dict(num_hl=2))
@@ -222,7 +222,7 @@ def test_a_synthetic_run_folder_verifies_end_to_end(tmp_path, capsys):
                                              ("multivehiclecollisionavoidtube", "multivehicle9d", 9)])
 def test_the_published_run_folders_load_and_meet_their_boundary_condition(name, system, dim):
     from neural.boundary_check import GROSS, boundary_check
-    from neural.deepreach_run import load_run_folder
+    from neural.io.deepreach.folder import load_run_folder
 
     loaded = load_run_folder(SHARED / name)
     assert loaded.system_name == system and loaded.model.system.state_dim == dim

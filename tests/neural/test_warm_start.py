@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 import neural
-from neural.warm_start import timed
+from neural.training.warm_start import timed
 from reachbench.cli import main
 from reachbench.core.errors import UsageError
 from reachbench.core.systems import make_system

@@ -223,8 +223,8 @@ def test_unknown_name_mentions_the_ways_to_give_a_system():
 def test_a_native_model_of_an_outside_system_reloads(tmp_path):
     """config.json keeps the spec: neural.load_native re-creates the system from it."""
     from neural import ModelSpec, ValueModel, load_native
-    from neural.checkpoint import save_model
-    from neural.trainer import model_config
+    from neural.io.checkpoint import save_model
+    from neural.training.trainer import model_config
 
     copy = tmp_path / "mine.py"
     shutil.copyfile(EXAMPLE, copy)

@@ -28,8 +28,8 @@ def _run(capsys, *args):
 def checkpoint(tmp_path):
     """``checkpoint(nan=False)``: a native integrator1d model file (untrained; NaN weights)."""
     from neural import resolve_profile
-    from neural.checkpoint import save_model
-    from neural.trainer import build_model, model_config
+    from neural.io.checkpoint import save_model
+    from neural.training.trainer import build_model, model_config
 
     def make(nan=False):
         system = make_system("integrator1d")

@@ -57,7 +57,7 @@ def checkpoint_format(options) -> str:
         return fmt
     checkpoint = options.get("checkpoint")
     if checkpoint:
-        from neural.deepreach_run import find_run_folder
+        from neural.io.deepreach.folder import find_run_folder
 
         if find_run_folder(checkpoint) is not None:
             return "deepreach"
@@ -66,7 +66,7 @@ def checkpoint_format(options) -> str:
 
 def _run_folder(options):
     """The DeepReach run folder of ``--checkpoint``, or ``None`` (a single file)."""
-    from neural.deepreach_run import find_run_folder
+    from neural.io.deepreach.folder import find_run_folder
 
     checkpoint = options.get("checkpoint")
     return find_run_folder(checkpoint) if checkpoint else None
@@ -149,7 +149,7 @@ def warm_start_prior(ctx):
     The identity (the reference's name and its low solves' cache keys) enters the
     trained model's cache key: another reference grid gives another model.
     """
-    from neural.warm_start import timed
+    from neural.training.warm_start import timed
 
     plan = ctx.request.reference_plan
     ref = ctx.models[plan.name]
@@ -187,7 +187,7 @@ def _load_checkpoint(request):
 
 def _load_run_folder(request):
     """The run folder's model; a ``--deepreach-*`` flag that contradicts it is refused."""
-    from neural.deepreach_run import load_run_folder
+    from neural.io.deepreach.folder import load_run_folder
 
     opts = request.options
     flags = {k: opts.get(f"deepreach_{k}") for k in DEEPREACH_OPTIONS}
@@ -204,7 +204,7 @@ def _boundary(model, opts):
 
 def run_folder_options(request) -> dict[str, Any] | None:
     """The training options of a ``--checkpoint`` run folder (for the report), else ``None``."""
-    from neural.deepreach_run import read_run_folder
+    from neural.io.deepreach.folder import read_run_folder
 
     opts = request.options
     if _run_folder(opts) is None:
@@ -218,7 +218,7 @@ def run_folder_system(checkpoint, epoch=None) -> tuple[str, dict[str, Any]] | No
     What the command line builds the system from (``reachbench verify RUN_DIR``, and
     ``reachbench run SYSTEM --checkpoint RUN_DIR`` with the folder's ``--set`` values).
     """
-    from neural.deepreach_run import find_run_folder, read_run_folder
+    from neural.io.deepreach.folder import find_run_folder, read_run_folder
 
     if find_run_folder(checkpoint) is None:
         return None
@@ -226,10 +226,13 @@ def run_folder_system(checkpoint, epoch=None) -> tuple[str, dict[str, Any]] | No
     return run.system_name, dict(run.overrides)
 
 
-#: The modules of ``neural/`` whose code decides the trained weights. Inference, loading
-#: and checkpoint I/O are left out: editing them must not throw away trained models.
-TRAINING_MODULES = ("config", "forms", "fused", "losses", "model", "profiles", "sampling",
-                    "scaling", "schedule", "trainer", "warm_start")
+#: The modules of ``neural/`` whose code decides the trained weights (``neural.network`` and
+#: ``neural.training``). Inference, loading and checkpoint I/O are left out: editing them
+#: must not throw away trained models.
+TRAINING_MODULES = ("network.forms", "network.fused", "network.model", "network.scaling",
+                    "training.config", "training.losses", "training.profiles",
+                    "training.sampling", "training.schedule", "training.trainer",
+                    "training.warm_start")
 
 
 def cache_spec(request, config) -> dict[str, Any]:
@@ -238,7 +241,8 @@ def cache_spec(request, config) -> dict[str, Any]:
 
     opts = request.options
     package = Path(neural.__file__).parent
-    training_sources = [package / f"{name}.py" for name in TRAINING_MODULES]
+    training_sources = [package.joinpath(*name.split(".")).with_suffix(".py")
+                        for name in TRAINING_MODULES]
     device = str(opts.get("device") or "cpu").split(":")[0]
     return {
         "solver": "neural",
@@ -282,8 +286,8 @@ def _cached(workdir: Path, key: str, system):
     A damaged entry (any file off its recorded sha256, or not loadable) is never
     trusted: a warning says why, its model files are removed and it is trained again.
     """
-    from neural.checkpoint import CONFIG, MODEL
-    from neural.loading import load_finished
+    from neural.io.checkpoint import CONFIG, MODEL
+    from neural.io.native import load_finished
 
     if not ((workdir / MODEL).is_file() and (workdir / CONFIG).is_file()):
         return None
@@ -334,7 +338,7 @@ def _train(ctx, config, workdir: Path, spec, key: str, resume: bool, damaged: bo
            prior=None):
     """Train in ``workdir`` (``damaged``: its model was just discarded, not left unfinished)."""
     from neural import train
-    from neural.checkpoint import CHECKPOINT, CONFIG, MODEL, read_config
+    from neural.io.checkpoint import CHECKPOINT, CONFIG, MODEL, read_config
 
     req, opts = ctx.request, ctx.request.options
     if (workdir / CHECKPOINT).exists() and not resume and not damaged:
@@ -355,7 +359,7 @@ def _train(ctx, config, workdir: Path, spec, key: str, resume: bool, damaged: bo
 
 def _copy_outputs(workdir: Path, folder: Path) -> None:
     """The finished model, its config and log, as the run folder's ``neural/`` keeps them."""
-    from neural.checkpoint import CONFIG, LOG, MODEL
+    from neural.io.checkpoint import CONFIG, LOG, MODEL
 
     for name in (MODEL, CONFIG, LOG):
         shutil.copyfile(workdir / name, folder / name)
@@ -364,9 +368,9 @@ def _copy_outputs(workdir: Path, folder: Path) -> None:
 def run(ctx) -> None:
     """Train or load the model, write ``neural/`` in the run folder and record metrics."""
     from neural import NeuralValue
-    from neural.checkpoint import save_model
+    from neural.io.checkpoint import save_model
     from neural.device import torch_threads
-    from neural.trainer import model_config
+    from neural.training.trainer import model_config
 
     from reachbench.harness.context import SolverRecord
 
@@ -462,7 +466,7 @@ def plain_network(nv) -> dict[str, Any] | None:
     """A :class:`neural.NeuralValue` of a reachbench model as its spec, problem and weights
     (numpy arrays), with its query settings; ``None`` for anything else (a model handed
     over in Python)."""
-    from neural.forms import ValueModel
+    from neural.network.forms import ValueModel
     from neural.inference import NeuralValue
 
     if type(nv) is not NeuralValue or type(nv.model) is not ValueModel:
@@ -482,7 +486,7 @@ def network_from_plain(node: dict[str, Any], system):
     import numpy as np
     import torch
 
-    from neural.forms import ModelSpec, ValueModel
+    from neural.network.forms import ModelSpec, ValueModel
     from neural.inference import NeuralValue
 
     model = ValueModel(system, node["problem"], ModelSpec(**node["spec"]))

@@ -17,7 +17,7 @@ from reachbench.core.errors import ResourceError, UsageError
 #: 160,000 steps of 65,000 points, 1.0e10).
 DEFAULT_MAX_POINT_STEPS = 10**11
 #: One CPU thread, a 3 x 128 network: the sweep profile's training of 4,000 steps of
-#: 2,000 points took 337 s (neural/profiles.py, reports/BENCHMARKS.md "Sweeps").
+#: 2,000 points took 337 s (neural/training/profiles.py, reports/BENCHMARKS.md "Sweeps").
 CPU_SECONDS_PER_POINT_STEP = 337.0 / (4000 * 2000)
 _REFERENCE_NET = 128 * 128 * 3
 

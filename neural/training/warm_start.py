@@ -102,7 +102,7 @@ def prior_targets(prior: Prior, x: torch.Tensor, tau: torch.Tensor) -> torch.Ten
 def supervised_step(model, optimizer, pool: PriorPool, seed: int, step: int, config) -> float:
     """One optimiser step of ``mean |V - prior|`` on a batch from ``pool``; the loss.
 
-    The batch is drawn by the step's own generator (:func:`neural.sampling.step_generator`),
+    The batch is drawn by the step's own generator (:func:`neural.training.sampling.step_generator`),
     so a resumed run repeats it. A non-finite loss takes no step; the caller stops.
     """
     from .losses import _norm  # the PDE term's norm: mean |r| (l1) or r^2 (l2)

@@ -7,10 +7,10 @@ Layout::
     RUN/training/checkpoints/model_epoch_NNNN.pth  {'model': state_dict, 'optimizer': ...}
 
 Everything a model needs is read from the folder: the dynamics class and its
-parameters (-> a reachbench system, :mod:`neural.deepreach_dynamics`), the network
+parameters (-> a reachbench system, :mod:`neural.io.deepreach.classes`), the network
 (``model`` activation, ``num_hl``, ``num_nl``), the time range, the set mode, the
 value form (``diff_model``, or ``deepReach_model``) and the class's normalisation.
-The options pickle is read by :func:`neural.safe_pickle.load_namespace` (nothing in it
+The options pickle is read by :func:`neural.io.deepreach.safe_pickle.load_namespace` (nothing in it
 runs); the weights with ``weights_only``.
 """
 
@@ -26,7 +26,7 @@ from typing import Any, NamedTuple
 
 from reachbench.core.errors import UsageError
 
-from .deepreach_dynamics import DynamicsClass, dynamics_class
+from .classes import DynamicsClass, dynamics_class
 from .safe_pickle import load_namespace
 
 OPTIONS_FILE = "orig_opt.pickle"
@@ -237,14 +237,14 @@ class LoadedRun(NamedTuple):
 
     system_name: str
     overrides: dict[str, Any]
-    model: Any  # neural.forms.ValueModel
+    model: Any  # neural.network.forms.ValueModel
     options: dict[str, Any]
 
 
 def load_run_folder(path: str | os.PathLike, epoch: int | None = None, *, system=None,
                     problem: str | None = None,
                     flags: Mapping[str, Any] | None = None) -> LoadedRun:
-    """Load a DeepReach run folder as a :class:`~neural.forms.ValueModel`.
+    """Load a DeepReach run folder as a :class:`~neural.network.forms.ValueModel`.
 
     Parameters
     ----------
@@ -280,7 +280,7 @@ def load_run_folder(path: str | os.PathLike, epoch: int | None = None, *, system
         options pickle, an unknown or missing dynamics class, a missing checkpoint or
         epoch, a state dict of the wrong shape, a contradicting system or problem.
     """
-    from .deepreach_load import build_model
+    from .build import build_model
 
     run = read_run_folder(path, epoch)
     run.check_flags(flags)

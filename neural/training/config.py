@@ -2,7 +2,7 @@
 
 Every knob of a training run lives here so that a run is fully described by
 ``(system, problem, TrainingConfig, seed)``; that tuple is also what the cache key
-of a trained model hashes. The profiles (:mod:`neural.profiles`) are instances of
+of a trained model hashes. The profiles (:mod:`neural.training.profiles`) are instances of
 this class; ``--neural-set NAME=VALUE`` replaces single fields.
 """
 
@@ -23,7 +23,7 @@ SCHEDULES = ("constant", "cosine", "step")
 ENGINES = ("fused", "autograd")
 LOSSES = ("l1", "l2")
 #: Which residual sign ``negative_weight`` falls on, by its effect on the set {V <= 0}
-#: (``avoid_weighting``, ``reach_weighting``; :func:`neural.losses.sign_weights`).
+#: (``avoid_weighting``, ``reach_weighting``; :func:`neural.training.losses.sign_weights`).
 SIGN_RULES = ("shrink", "grow", "neutral")
 #: Seeds both torch (any 64-bit integer) and numpy (non-negative; the rollouts default
 #: to the training seed) accept.
@@ -63,7 +63,7 @@ class TrainingConfig:
         Warm start: supervised steps before all others that fit V to a prior value
         passed to :func:`neural.train` (a decomposition's, e.g. the pairwise bound of
         a 9-D game), on uniform states over the whole time window, mean ``|V - prior|``
-        (:mod:`neural.warm_start`). The PDE steps then correct the guess.
+        (:mod:`neural.training.warm_start`). The PDE steps then correct the guess.
     pretrain_steps, steps, curriculum_fraction, time_margin
         Boundary-only steps at ``tau = 0`` first (vanilla), then ``steps`` steps whose
         time window ``[0, tau_max * min(1, k / (curriculum_fraction * steps))]`` grows
@@ -91,7 +91,7 @@ class TrainingConfig:
     avoid_weighting, reach_weighting
         Which residual sign the weight above falls on, per problem sense
         (``system.mode``: avoid, or reach with reach-avoid), named by its effect on
-        the set ``{V <= 0}`` (:func:`neural.losses.sign_weights`): ``shrink``
+        the set ``{V <= 0}`` (:func:`neural.training.losses.sign_weights`): ``shrink``
         (negative residuals, V errs up: towards false-safe in an avoid problem,
         towards false-unreach in a reach one), ``grow`` (positive residuals) or
         ``neutral`` (weight 1). ``negative_weight`` keeps its name from when only
@@ -110,7 +110,7 @@ class TrainingConfig:
         configuration from before the field existed used ``negative_weight_final``
         for both senses, and :meth:`from_dict` restores it so.
     engine
-        ``fused``: hand-written derivatives of the sine MLP (:mod:`neural.fused`,
+        ``fused``: hand-written derivatives of the sine MLP (:mod:`neural.network.fused`,
         about twice as fast on a CPU); ``autograd``: double backward through
         autograd (any activation; non-sine nets always use it).
     checkpoint_every, log_every

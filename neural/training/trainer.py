@@ -32,13 +32,13 @@ import torch
 from reachbench.core.errors import TrainingDiverged, UsageError
 from reachbench.core.io import atomic_open
 
-from . import fused
-from .checkpoint import (CHECKPOINT, CONFIG, LOG, LOG_HASH, DamagedFile, append_log,
+from ..network import fused
+from ..io.checkpoint import (CHECKPOINT, CONFIG, LOG, LOG_HASH, DamagedFile, append_log,
                          file_sha256, load_checkpoint, logged_rows, save_checkpoint,
                          save_model, sha256_bytes, start_log)
 from .config import TrainingConfig
-from .device import keep_freed_memory, resolve_device, torch_threads
-from .forms import ModelSpec, ValueModel, value_and_derivatives
+from ..device import keep_freed_memory, resolve_device, torch_threads
+from ..network.forms import ModelSpec, ValueModel, value_and_derivatives
 from .losses import hji_residual, sense, step_weights, training_loss
 from .sampling import Sampler
 from .schedule import learning_rate
@@ -129,7 +129,7 @@ def train(system, config: TrainingConfig, workdir: str | os.PathLike, *, problem
         does not count as training time.
     prior : callable, optional
         ``prior(x, tau) -> values`` on numpy arrays: the value the first
-        ``config.prior_steps`` steps fit (:mod:`neural.warm_start`). Required when
+        ``config.prior_steps`` steps fit (:mod:`neural.training.warm_start`). Required when
         ``prior_steps > 0``; a resumed run must be given the same one.
 
     Raises

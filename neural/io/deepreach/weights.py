@@ -22,8 +22,8 @@ import torch
 
 from reachbench.core.errors import UsageError
 
-from .checkpoint import read_state_dict
-from .forms import ModelSpec, ValueModel
+from ..checkpoint import read_state_dict
+from ...network.forms import ModelSpec, ValueModel
 
 _KEY = re.compile(r"^net\.net\.(\d+)\.0\.(weight|bias)$")
 

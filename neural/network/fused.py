@@ -180,7 +180,7 @@ def loss_and_gradients(model: ValueModel, x: torch.Tensor, tau: torch.Tensor, lo
     """Evaluate ``loss_fn(v, dvdt, dvdx)`` and store the weight gradients in ``.grad``.
 
     ``loss_fn`` returns an object with a scalar ``total`` tensor (e.g.
-    :class:`neural.losses.LossTerms`); it is returned unchanged.
+    :class:`neural.training.losses.LossTerms`); it is returned unchanged.
     """
     with torch.no_grad():
         e = model.encoding(x, tau)

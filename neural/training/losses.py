@@ -53,7 +53,7 @@ def sense(system) -> str:
 def sign_weights(problem_sense: str, weight: float, rule: str) -> tuple[float, float]:
     """``(negative, positive)`` residual weights: ``weight`` placed by ``rule``.
 
-    ``rule`` is the problem sense's entry of :data:`neural.config.SIGN_RULES`, named by
+    ``rule`` is the problem sense's entry of :data:`neural.training.config.SIGN_RULES`, named by
     what the weighted residuals do to the set ``{V <= 0}`` of either sense (the BRT of
     an avoid problem, the reach set of a reach or reach-avoid one):
 

@@ -1,6 +1,6 @@
-"""Build the :class:`~neural.forms.ValueModel` of a DeepReach run folder (its weights read).
+"""Build the :class:`~neural.network.forms.ValueModel` of a DeepReach run folder (its weights read).
 
-Separate from :mod:`neural.deepreach_run` (the folder and its options, no torch work) so
+Separate from :mod:`neural.io.deepreach.folder` (the folder and its options, no torch work) so
 that telling a folder's system costs no weights. Every check here happens before any
 solve: the system the run evaluates on must be the folder's, the state dict must have
 the shape the options say, and the horizon must lie in the trained time range.
@@ -10,13 +10,13 @@ from __future__ import annotations
 
 from reachbench.core.errors import UsageError
 
-from .checkpoint import read_state_dict
-from .deepreach_checkpoint import _check_shapes, _layers, load_layers
-from .forms import ModelSpec, ValueModel
+from ..checkpoint import read_state_dict
+from .weights import _check_shapes, _layers, load_layers
+from ...network.forms import ModelSpec, ValueModel
 
 
 def build_model(run, system=None, problem: str | None = None) -> ValueModel:
-    """The model of ``run`` (a :class:`~neural.deepreach_run.RunFolder`) on ``system``.
+    """The model of ``run`` (a :class:`~neural.io.deepreach.folder.RunFolder`) on ``system``.
 
     Raises
     ------

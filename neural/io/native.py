@@ -10,8 +10,8 @@ from reachbench.core.errors import UsageError
 
 from .checkpoint import (CONFIG, LOG, LOG_HASH, MODEL, MODEL_HASH, DamagedFile,
                          check_config_hash, check_file_hash, read_config, read_state_dict)
-from .forms import ModelSpec, ValueModel
-from .trainer import FORMAT
+from ..network.forms import ModelSpec, ValueModel
+from ..training.trainer import FORMAT
 
 #: The entries of ``config.json`` a model cannot be rebuilt without.
 REQUIRED = ("system", "parameters", "problem", "spec")
@@ -41,7 +41,7 @@ def load_native(path: str | os.PathLike, system=None, problem: str | None = None
     ------
     UsageError
         When the config is missing, malformed or does not match, or the weights
-        do not fit it or their recorded hash (:class:`~neural.checkpoint.DamagedFile`).
+        do not fit it or their recorded hash (:class:`~neural.io.checkpoint.DamagedFile`).
     """
     from reachbench.core.systems import make_system
 
@@ -106,7 +106,7 @@ def load_finished(workdir: str | os.PathLike, system, where: str) -> tuple[Value
     Raises
     ------
     UsageError
-        (:class:`~neural.checkpoint.DamagedFile` for a hash mismatch) starting with
+        (:class:`~neural.io.checkpoint.DamagedFile` for a hash mismatch) starting with
         ``where``, when ``model.pt``, ``config.json`` or ``training_log.csv`` is not
         exactly what the run wrote, or the model cannot be rebuilt.
     """
