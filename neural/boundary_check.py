@@ -65,6 +65,21 @@ class BoundaryCheck:
                 f"{self.correlation:.2f}): the input normalisation (state_mean / state_var, "
                 "angle_alpha), the activation or the system does not match the training")
 
+    def refuse_if_gross(self, where: str) -> BoundaryCheck:
+        """This check, or a one-line refusal (``where`` starts it) of a gross error.
+
+        Raises
+        ------
+        UsageError
+            When the largest error exceeds :data:`GROSS` of the range of ``b`` on the sample.
+        """
+        if self.gross:
+            raise UsageError(f"{where}: the model breaks its boundary condition V(x, 0) = l(x): "
+                             f"max error {self.max:.3g} is {self.relative:.0%} of the range of "
+                             f"l ({self.span:.3g}) on {self.samples} states; likely cause: "
+                             f"{self.cause()}")
+        return self
+
 
 def boundary_check(model, samples: int = SAMPLES, seed: int = 0) -> BoundaryCheck:
     """Compare ``model(x, 0)`` with ``model.boundary(x)`` on uniform states of the domain."""
@@ -89,19 +104,3 @@ def boundary_check(model, samples: int = SAMPLES, seed: int = 0) -> BoundaryChec
                          rms=float(np.sqrt(np.mean(err**2))) if finite else float("inf"),
                          span=span, slope=slope, correlation=corr, samples=samples)
 
-
-def check_boundary(model, where: str, samples: int = SAMPLES) -> BoundaryCheck:
-    """:func:`boundary_check`, refusing a gross error in one line (``where`` starts it).
-
-    Raises
-    ------
-    UsageError
-        When the largest error exceeds :data:`GROSS` of the range of ``b`` on the sample.
-    """
-    check = boundary_check(model, samples)
-    if check.gross:
-        raise UsageError(f"{where}: the model breaks its boundary condition V(x, 0) = l(x): "
-                         f"max error {check.max:.3g} is {check.relative:.0%} of the range of l "
-                         f"({check.span:.3g}) on {check.samples} states; likely cause: "
-                         f"{check.cause()}")
-    return check

@@ -147,7 +147,7 @@ class NeuralValue:
         with torch.enable_grad(), torch_threads(self.threads):
             for s, xb, tb in self._chunks(flat, taus, self.grad_batch):
                 if self._fused:  # closed-form network derivatives: no autograd graph of the net
-                    vb, tb_, xb_ = fused.value_and_derivatives(self.model, xb, tb)
+                    vb, tb_, xb_ = fused.closed_form_derivatives(self.model, xb, tb)
                 else:
                     vb, tb_, xb_ = value_and_derivatives(self.model, xb, tb, create_graph=False)
                 e = s + xb.shape[0]

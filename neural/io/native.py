@@ -10,6 +10,7 @@ from reachbench.core.errors import UsageError
 
 from .checkpoint import (CONFIG, LOG, LOG_HASH, MODEL, MODEL_HASH, DamagedFile,
                          check_config_hash, check_file_hash, read_config, read_state_dict)
+from .match import check_same_system
 from ..network.forms import ModelSpec, ValueModel
 from ..training.trainer import FORMAT
 
@@ -61,7 +62,7 @@ def load_native(path: str | os.PathLike, system=None, problem: str | None = None
         spec = ModelSpec(**cfg["spec"])
         if system is None:
             system = trained
-        _check_same_system(system, trained, where)
+        check_same_system(system, trained.name, trained.parameters(), where)
         model = ValueModel(system, cfg["problem"], spec)
     except (TypeError, ValueError, KeyError) as exc:  # a config edited into nonsense
         raise UsageError(f"{where}: {CONFIG} does not describe a model "
@@ -143,16 +144,3 @@ def _read_native_config(path: Path, where: str) -> dict[str, Any]:
         raise UsageError(f"{where}: {cfg_path}: spec and parameters must be JSON objects")
     return cfg
 
-
-def _check_same_system(system, trained, where: str) -> None:
-    if system.name != trained.name:
-        raise UsageError(f"{where} was trained for {trained.name}, not {system.name}")
-    mine, theirs = system.parameters(), trained.parameters()
-    for key, value in theirs.items():
-        if key == "horizon":
-            if mine[key] > value + 1e-9:
-                raise UsageError(f"{where} was trained up to horizon {value:g}; "
-                                 f"pass --horizon <= {value:g}")
-        elif mine.get(key) != value:
-            raise UsageError(f"{where} was trained with {key}={value!r}, not "
-                             f"{mine.get(key)!r}; pass --set {key}={value}")

@@ -167,8 +167,9 @@ def derivatives_from_output(model: ValueModel, x: torch.Tensor, tau: torch.Tenso
     return v, ft + fy * dydt, fx + fy.unsqueeze(-1) * dydx
 
 
-def value_and_derivatives(model: ValueModel, x: torch.Tensor, tau: torch.Tensor):
-    """Inference: ``V``, ``dV/dtau``, ``grad_x V`` without building a training graph."""
+def closed_form_derivatives(model: ValueModel, x: torch.Tensor, tau: torch.Tensor):
+    """Inference: ``V``, ``dV/dtau``, ``grad_x V`` without building a training graph (the
+    closed form of :func:`neural.network.forms.value_and_derivatives`, sine networks only)."""
     with torch.no_grad():
         e = model.encoding(x, tau)
         y, g0 = value_and_input_grad(model.net, e)

@@ -179,7 +179,7 @@ class _Run:
     def _residual(self, x: torch.Tensor, tau: torch.Tensor) -> torch.Tensor:
         """The current model's HJI residual at candidate samples (no training graph)."""
         if self.fused:
-            v, dvdt, dvdx = fused.value_and_derivatives(self.model, x, tau)
+            v, dvdt, dvdx = fused.closed_form_derivatives(self.model, x, tau)
         else:
             with torch.enable_grad():
                 v, dvdt, dvdx = value_and_derivatives(self.model, x, tau, create_graph=False)

@@ -77,7 +77,7 @@ def test_fused_derivatives_and_weight_gradients_equal_autograd(form, encoding):
     assert float(terms.total.detach()) == pytest.approx(float(reference.total.detach()), rel=1e-12)
     for p, g in zip(model.parameters(), expected):
         np.testing.assert_allclose(p.grad.numpy(), g.numpy(), rtol=1e-9, atol=1e-12)
-    v2, dt2, dx2 = fused.value_and_derivatives(model, x, tau)
+    v2, dt2, dx2 = fused.closed_form_derivatives(model, x, tau)
     np.testing.assert_allclose(v2.numpy(), v.detach().numpy(), rtol=1e-12, atol=1e-12)
     np.testing.assert_allclose(dt2.numpy(), dvdt.detach().numpy(), rtol=1e-10, atol=1e-10)
     np.testing.assert_allclose(dx2.numpy(), dvdx.detach().numpy(), rtol=1e-10, atol=1e-10)

@@ -26,6 +26,7 @@ from typing import Any, NamedTuple
 
 from reachbench.core.errors import UsageError
 
+from ..match import check_same_system
 from .classes import DynamicsClass, dynamics_class
 from .safe_pickle import load_namespace
 
@@ -142,6 +143,19 @@ class RunFolder:
                 raise UsageError(f"--deepreach-{key.replace('_', '-')} {given!r} contradicts "
                                  f"the run folder ({folder[key]!r} from {self.root.name}/"
                                  f"{OPTIONS_FILE}); drop the flag")
+
+    def check_system(self, system) -> None:
+        """Refuse a system other than the folder's, or the folder's with other parameters."""
+        check_same_system(system, self.system_name, self.overrides, self.where,
+                          label=f"{self.dynamics.name} (reachbench system {self.system_name})",
+                          names={o.parameter: o.name for o in self.dynamics.options},
+                          origin=f" ({OPTIONS_FILE})",
+                          fix=f"; run `reachbench run {self.system_name} --checkpoint "
+                              f"{self.root}` or `reachbench verify {self.root}`")
+        mode = self.options.get("set_mode", "avoid")
+        if system.mode != mode:
+            raise UsageError(f"{self.where}: trained with set_mode={mode!r}, but {system.name} "
+                             f"is a {system.mode} problem")
 
     def summary(self) -> dict[str, Any]:
         """What the report's setup shows: the folder, the file, the class, its constants
@@ -280,9 +294,9 @@ def load_run_folder(path: str | os.PathLike, epoch: int | None = None, *, system
         options pickle, an unknown or missing dynamics class, a missing checkpoint or
         epoch, a state dict of the wrong shape, a contradicting system or problem.
     """
-    from .build import build_model
+    from .weights import build_run_model
 
     run = read_run_folder(path, epoch)
     run.check_flags(flags)
-    model = build_model(run, system, problem)
+    model = build_run_model(run, system, problem)
     return LoadedRun(run.system_name, dict(run.overrides), model, dict(run.options))

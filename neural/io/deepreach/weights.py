@@ -1,4 +1,4 @@
-"""Models saved by the DeepReach repository (``master`` layout), run as native models.
+"""DeepReach's state dicts as value models: the one builder, from a file or a run folder.
 
 Layout (DeepReach's master branch, ``SingleBVPNet``): ``net.net.{i}.0.weight`` and
 ``.bias`` for ``i = 0 .. L-1``, every hidden layer followed by ``sin(30 z)``. The
@@ -9,6 +9,12 @@ for Air3D, ``s = (1, 1, alpha * pi)``; the output is ``V = scale * out + offset`
 with the domain's half-widths, ``time_scale = 1`` and the matching value form, so
 a DeepReach model becomes an ordinary :class:`ValueModel` and goes through the same
 evaluation as a model trained here.
+
+:func:`model_from_state` is the one builder: :func:`load_deepreach` (a file with the
+``--deepreach-*`` constants) and :func:`build_run_model` (a run folder, its options read
+by :mod:`neural.io.deepreach.folder`) hand it their constants. Every check happens
+before any solve: the system must be the folder's, the state dict must have the shape
+the options say, and the horizon must lie in the trained time range.
 """
 
 from __future__ import annotations
@@ -17,6 +23,7 @@ import math
 import os
 import re
 from dataclasses import dataclass
+from typing import Any
 
 import torch
 
@@ -117,6 +124,66 @@ def _check_shapes(layers, system, path) -> tuple[int, int]:
     return width, len(layers) - 1
 
 
+def model_from_state(path: str | os.PathLike, system, problem: str, *,
+                     time_range: tuple[float, float], where: str, horizon_fix: str = "",
+                     shape: tuple[Any, Any, str] | None = None, **constants: Any) -> ValueModel:
+    """The DeepReach state dict in ``path`` as a :class:`ValueModel` of ``system``.
+
+    Parameters
+    ----------
+    path : path
+        A ``torch.save``d state dict in DeepReach's master key layout (loaded with
+        ``weights_only``).
+    system : AbstractSystem
+        The system to evaluate on (its input size is checked).
+    problem : str
+        The reachbench problem the model solves.
+    time_range : (float, float)
+        The trained ``(tmin, tmax)``: the run's horizon must lie inside (checked
+        before the file is read).
+    where, horizon_fix : str
+        How messages start, and what a horizon message suggests besides ``--horizon``.
+    shape : (num_hl, num_nl, file), optional
+        The network the training options in ``file`` describe (``None``: unknown).
+    **constants
+        The :class:`ModelSpec` fields that differ per source: ``activation``, ``form``,
+        ``value_scale``, ``value_offset``, ``angle_alpha`` and optionally ``input_mean``
+        and ``input_scale``.
+
+    Raises
+    ------
+    UsageError
+        A horizon beyond the time range, a state dict of another layout or shape, or
+        constants (an activation list) that do not fit the layers.
+    """
+    tmin, tmax = time_range
+    if not (tmin <= 0.0 and system.horizon <= tmax + 1e-9):
+        raise UsageError(f"{where}horizon {system.horizon:g} s lies outside the checkpoint's "
+                         f"time range [{tmin:g}, {tmax:g}]; pass --horizon <= {tmax:g}"
+                         f"{horizon_fix}")
+    layers = _layers(read_state_dict(path), path)
+    width, depth = _check_shapes(layers, system, path)
+    if shape is not None:
+        _check_options_shape(shape, width, depth, path)
+    try:
+        spec = ModelSpec(width=width, depth=depth, omega0=30.0, periodic_encoding="scale",
+                         time_scale=1.0, **constants)
+    except (ValueError, TypeError) as exc:
+        raise UsageError(f"{where}model={constants.get('activation')!r} does not fit the "
+                         f"network ({exc})") from None
+    return load_layers(ValueModel(system, problem, spec), layers)
+
+
+def _check_options_shape(shape, width: int, depth: int, path) -> None:
+    """The state dict must be the network the options describe (``num_hl``, ``num_nl``)."""
+    hidden, nodes, file = shape
+    # DeepReach's num_hl counts the layers between the input layer and the output one
+    if hidden is not None and depth != hidden + 1 or nodes is not None and width != nodes:
+        raise UsageError(f"--checkpoint {path}: the state dict is a {depth - 1}x{width} "
+                         f"network (num_hl x num_nl), but {file} says num_hl={hidden}, "
+                         f"num_nl={nodes}; it is not this run's model")
+
+
 def load_deepreach(path: str | os.PathLike, system, problem: str | None = None,
                    norm: DeepReachNormalisation = DeepReachNormalisation()) -> ValueModel:
     """Load a DeepReach ``master`` state dict as a :class:`ValueModel` of ``system``.
@@ -139,18 +206,40 @@ def load_deepreach(path: str | os.PathLike, system, problem: str | None = None,
         For a file of another layout (naming the mismatch), or a horizon outside
         the model's time range.
     """
-    if not (norm.tmin <= 0.0 and system.horizon <= norm.tmax + 1e-9):
-        raise UsageError(f"horizon {system.horizon:g} s lies outside the checkpoint's time range "
-                         f"[{norm.tmin:g}, {norm.tmax:g}]; pass --horizon <= {norm.tmax:g} "
-                         "or the model's --deepreach-tmax")
-    state = read_state_dict(path)
-    layers = _layers(state, path)
-    width, depth = _check_shapes(layers, system, path)
-    spec = ModelSpec(width=width, depth=depth, activation="sine", omega0=30.0, form=norm.form,
-                     value_scale=norm.value_scale, value_offset=norm.value_offset,
-                     periodic_encoding="scale", angle_alpha=norm.angle_alpha, time_scale=1.0)
-    model = ValueModel(system, problem or system.default_problem, spec)
-    return load_layers(model, layers)
+    return model_from_state(path, system, problem or system.default_problem,
+                            time_range=(norm.tmin, norm.tmax), where="",
+                            horizon_fix=" or the model's --deepreach-tmax", activation="sine",
+                            form=norm.form, value_scale=norm.value_scale,
+                            value_offset=norm.value_offset, angle_alpha=norm.angle_alpha)
+
+
+def build_run_model(run, system=None, problem: str | None = None) -> ValueModel:
+    """The model of ``run`` (a :class:`~neural.io.deepreach.folder.RunFolder`) on ``system``.
+
+    Raises
+    ------
+    UsageError
+        For a system or problem that contradicts the folder (naming both values), a
+        horizon beyond ``tMax``, a state dict of another layout or shape than the
+        options say, or an activation list that does not fit the layers.
+    """
+    from reachbench.core.systems import make_system
+
+    if system is None:
+        system = make_system(run.system_name, run.overrides)
+    run.check_system(system)
+    trained = run.problem()
+    if problem is not None and problem != trained:
+        raise UsageError(f"{run.where}: trained for --problem {trained} (minWith="
+                         f"{run.options.get('minWith', 'target')!r}), not --problem {problem}")
+    norm = run.normalisation()
+    shape = (run.options.get("num_hl"), run.options.get("num_nl"),
+             f"{run.root.name}/orig_opt.pickle")
+    return model_from_state(run.checkpoint, system, trained, time_range=run.time_range(),
+                            where=f"{run.where}: ", shape=shape, activation=run.activation(),
+                            form=run.form(), value_scale=norm["value_var"] / norm["value_normto"],
+                            value_offset=norm["value_mean"], angle_alpha=norm["angle_alpha_factor"],
+                            input_mean=norm["state_mean"], input_scale=norm["state_var"])
 
 
 def load_layers(model: ValueModel, layers) -> ValueModel:

@@ -197,9 +197,9 @@ def _load_run_folder(request):
 
 def _boundary(model, opts):
     """The loaded model against its boundary condition (refused when gross)."""
-    from neural.boundary_check import check_boundary
+    from neural.boundary_check import boundary_check
 
-    return check_boundary(model, f"--checkpoint {opts['checkpoint']}")
+    return boundary_check(model).refuse_if_gross(f"--checkpoint {opts['checkpoint']}")
 
 
 def run_folder_options(request) -> dict[str, Any] | None:
