@@ -165,6 +165,6 @@ def test_cache_key_covers_exactly_the_training_modules():
                for p in package.rglob("*.py") if p.name != "__init__.py"}
     assert set(TRAINING_MODULES) <= modules
     weights_free = {"inference", "io.native", "io.checkpoint", "io.deepreach.weights", "device",
-                    "io.deepreach.folder", "io.deepreach.classes", "io.match",
+                    "io.deepreach.folder", "io.deepreach.classes", "io.match", "io.source",
                     "io.deepreach.safe_pickle", "boundary_check"}
     assert modules - set(TRAINING_MODULES) == weights_free

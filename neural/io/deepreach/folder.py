@@ -217,12 +217,9 @@ def _checkpoint_file(path: Path, root: Path, epoch: int | None) -> Path:
                              f"{path.name} already; give the run folder with the epoch, or the "
                              "file alone")
         return path
-    if epoch is None:
-        chosen = folder / FINAL
-    else:
-        if isinstance(epoch, bool) or not isinstance(epoch, int) or epoch < 0:
-            raise UsageError(f"--checkpoint-epoch {epoch!r}: must be a non-negative integer")
-        chosen = folder / f"model_epoch_{epoch:04d}.pth"
+    if epoch is not None and (isinstance(epoch, bool) or not isinstance(epoch, int) or epoch < 0):
+        raise UsageError(f"--checkpoint-epoch {epoch!r}: must be a non-negative integer")
+    chosen = folder / epoch_file(epoch)
     if chosen.is_file():
         return chosen
     epochs = available_epochs(root)
@@ -230,6 +227,11 @@ def _checkpoint_file(path: Path, root: Path, epoch: int | None) -> Path:
     what = "no final model" if epoch is None else f"no epoch {epoch}"
     fix = "pass --checkpoint-epoch N of one of them" if epochs else "copy the checkpoints too"
     raise UsageError(f"--checkpoint {path}: {what} ({chosen.relative_to(root)}); {have}; {fix}")
+
+
+def epoch_file(epoch: int | None) -> str:
+    """The checkpoint file of ``epoch`` in ``training/checkpoints`` (``None``: the final one)."""
+    return FINAL if epoch is None else f"model_epoch_{epoch:04d}.pth"
 
 
 def available_epochs(root: str | os.PathLike) -> list[int]:

@@ -55,21 +55,21 @@ def checkpoint_format(options) -> str:
     fmt = options.get("checkpoint_format")
     if fmt:
         return fmt
-    checkpoint = options.get("checkpoint")
-    if checkpoint:
-        from neural.io.deepreach.folder import find_run_folder
-
-        if find_run_folder(checkpoint) is not None:
-            return "deepreach"
+    if options.get("checkpoint") and _source(options).run is not None:
+        return "deepreach"
     return "native"
 
 
-def _run_folder(options):
-    """The DeepReach run folder of ``--checkpoint``, or ``None`` (a single file)."""
-    from neural.io.deepreach.folder import find_run_folder
+def _source(options):
+    """The :class:`neural.io.source.ModelSource` of ``--checkpoint``, resolved once per run
+    (``orig_opt.pickle`` read and the weights loaded once, however often a run asks)."""
+    from neural.io.source import resolve
 
-    checkpoint = options.get("checkpoint")
-    return find_run_folder(checkpoint) if checkpoint else None
+    ref = options["checkpoint"]
+    if foreign_model.is_memory(ref):  # a model handed to reachbench.verify
+        return resolve(ref, foreign=lambda system, problem: foreign_model.load(ref, system,
+                                                                                problem))
+    return resolve(ref, options.get("checkpoint_epoch"))
 
 
 def deepreach_normalisation(options):
@@ -127,8 +127,9 @@ def validate_options(request) -> None:
     if opts.get("neural_overrides"):
         raise UsageError("--neural-set changes training settings; it has no effect with "
                          "--checkpoint (drop one of them)")
-    model = _load_checkpoint(request)  # small files: a full load is the honest check
-    _boundary(model, opts)  # a gross boundary error stops the run here, before any solve
+    # small files: a full load is the honest check, and a gross boundary error stops the run
+    # here, before any solve (the run reuses the loaded model and its check)
+    model = _load(request).model
     if _on_grid(request):
         check_grid_memory(request.grid, len(request.evaluation_times()), model.spec.width)
 
@@ -162,7 +163,7 @@ def warm_start_prior(ctx):
 def _check_run_folder_options(opts, fmt: str) -> None:
     """``--checkpoint-epoch`` needs a run folder; a run folder is read as ``deepreach``."""
     epoch = opts.get("checkpoint_epoch")
-    folder = _run_folder(opts)
+    folder = _source(opts).run if opts.get("checkpoint") else None
     if epoch is not None and folder is None:
         raise UsageError(f"--checkpoint-epoch {epoch} picks a checkpoint of a DeepReach run "
                          "folder; pass --checkpoint RUN_DIR (with orig_opt.pickle)")
@@ -171,45 +172,17 @@ def _check_run_folder_options(opts, fmt: str) -> None:
                          "folder; drop --checkpoint-format (or pass deepreach)")
 
 
-def _load_checkpoint(request):
-    from neural import load_deepreach, load_native
+def _load(request):
+    """The ``--checkpoint`` model on the run's system and its boundary check (one load a run).
 
+    A ``--deepreach-*`` flag that contradicts a run folder is refused.
+    """
     opts = request.options
-    if foreign_model.is_memory(opts["checkpoint"]):  # a model handed to reachbench.verify
-        return foreign_model.load(opts["checkpoint"], request.system, _problem(request))
-    path = Path(opts["checkpoint"])
-    if _run_folder(opts) is not None:
-        return _load_run_folder(request).model
-    if checkpoint_format(opts) == "deepreach":
-        return load_deepreach(path, request.system, _problem(request), deepreach_normalisation(opts))
-    return load_native(path, request.system, opts.get("problem"))
-
-
-def _load_run_folder(request):
-    """The run folder's model; a ``--deepreach-*`` flag that contradicts it is refused."""
-    from neural.io.deepreach.folder import load_run_folder
-
-    opts = request.options
+    source = _source(opts)
+    fmt = checkpoint_format(opts)
+    norm = deepreach_normalisation(opts) if source.kind == "file" and fmt == "deepreach" else None
     flags = {k: opts.get(f"deepreach_{k}") for k in DEEPREACH_OPTIONS}
-    return load_run_folder(opts["checkpoint"], opts.get("checkpoint_epoch"),
-                           system=request.system, problem=opts.get("problem"), flags=flags)
-
-
-def _boundary(model, opts):
-    """The loaded model against its boundary condition (refused when gross)."""
-    from neural.boundary_check import boundary_check
-
-    return boundary_check(model).refuse_if_gross(f"--checkpoint {opts['checkpoint']}")
-
-
-def run_folder_options(request) -> dict[str, Any] | None:
-    """The training options of a ``--checkpoint`` run folder (for the report), else ``None``."""
-    from neural.io.deepreach.folder import read_run_folder
-
-    opts = request.options
-    if _run_folder(opts) is None:
-        return None
-    return read_run_folder(opts["checkpoint"], opts.get("checkpoint_epoch")).summary()
+    return source.load(request.system, opts.get("problem"), fmt=fmt, norm=norm, flags=flags)
 
 
 def run_folder_system(checkpoint, epoch=None) -> tuple[str, dict[str, Any]] | None:
@@ -217,12 +190,14 @@ def run_folder_system(checkpoint, epoch=None) -> tuple[str, dict[str, Any]] | No
 
     What the command line builds the system from (``reachbench verify RUN_DIR``, and
     ``reachbench run SYSTEM --checkpoint RUN_DIR`` with the folder's ``--set`` values).
+    The folder's options are read here once for the whole run.
     """
-    from neural.io.deepreach.folder import find_run_folder, read_run_folder
+    from neural.io.deepreach.folder import find_run_folder
+    from neural.io.source import resolve
 
     if find_run_folder(checkpoint) is None:
         return None
-    run = read_run_folder(checkpoint, epoch)
+    run = resolve(checkpoint, epoch).run
     return run.system_name, dict(run.overrides)
 
 
@@ -377,7 +352,7 @@ def run(ctx) -> None:
     req, opts = ctx.request, ctx.request.options
     folder = ctx.solver_dir("neural")
     if opts.get("checkpoint"):
-        model = _load_checkpoint(req)
+        model, check = _load(req)  # loaded and checked by validate_options already
         fmt = checkpoint_format(opts)
         info: dict[str, Any] = {"checkpoint": opts["checkpoint"], "checkpoint_format": fmt}
         if opts.get("checkpoint_epoch") is not None:
@@ -386,17 +361,15 @@ def run(ctx) -> None:
             save_model(folder, model, model_config(model, **info))
             ctx.note(f"neural: evaluating {fmt} checkpoint {opts['checkpoint']} "
                      f"({model.spec.depth}x{model.spec.width} {model.spec.form})")
-        from neural.boundary_check import GROSS, boundary_check
+        from neural.boundary_check import GROSS
 
-        check = boundary_check(model)  # validate_options refused a gross error already
         ctx.add_metric("neural", "boundary_error_max", check.max, "")
         ctx.add_metric("neural", "boundary_error_rms", check.rms, "")
         ctx.note(f"neural: boundary condition V(x, 0) = l(x) on {check.samples} states: max "
                  f"error {check.max:.3g}, rms {check.rms:.3g} ({check.relative:.1%} of the range "
                  f"of l; a run stops above {GROSS:.0%})")
-        training = run_folder_options(req)
-        if training is not None:
-            ctx.manifest["deepreach_run"] = training
+        if _source(opts).run is not None:  # the training options, for the report
+            ctx.manifest["deepreach_run"] = _source(opts).run.summary()
         hit = None
     else:
         config = training_config(opts, req.system)

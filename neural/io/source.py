@@ -1,0 +1,167 @@
+"""A ``--checkpoint`` resolved once per run: what it names, its options, and its model.
+
+A run asks about its checkpoint three times before the first score: the command line
+(which system a DeepReach run folder sets), the checks before any folder exists (the
+whole model is loaded, and its boundary condition checked, so that a bad file stops
+the run there) and the solver itself. :func:`resolve` answers all three from one
+:class:`ModelSource`: ``orig_opt.pickle`` is read once, the weights are loaded once and
+the boundary check runs once. Resolved sources are remembered per process, keyed by
+the path, the epoch and the size, mtime and sha256 of every file the model is read
+from, so an edited file is read again.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+from collections import OrderedDict
+from collections.abc import Callable, Mapping
+from pathlib import Path
+from typing import Any, NamedTuple
+
+from .checkpoint import CONFIG
+from .deepreach.folder import (CHECKPOINTS, OPTIONS_FILE, RunFolder, epoch_file,
+                               find_run_folder, read_run_folder)
+
+#: Sources kept: a run resolves one checkpoint, so this only spans one run (and bounds
+#: how long an in-memory model handed to reachbench.verify stays referenced).
+KEEP = 2
+_SOURCES: OrderedDict[tuple, ModelSource] = OrderedDict()
+
+
+class Loaded(NamedTuple):
+    """A loaded model and its boundary check (:class:`neural.boundary_check.BoundaryCheck`)."""
+
+    model: Any
+    boundary: Any
+
+
+class ModelSource:
+    """What a ``--checkpoint`` names, read once.
+
+    Attributes
+    ----------
+    checkpoint : str
+        The option as given (messages name it).
+    kind : str
+        ``memory`` (a model handed over in Python), ``deepreach-run`` (a DeepReach run
+        folder, or a ``.pth`` inside one) or ``file`` (a native or DeepReach file).
+    run : RunFolder or None
+        The run folder's options and chosen checkpoint (``deepreach-run`` only).
+    """
+
+    def __init__(self, checkpoint: str, run: RunFolder | None = None,
+                 foreign: Callable[[Any, str], Any] | None = None) -> None:
+        self.checkpoint = str(checkpoint)
+        self.run = run
+        self._foreign = foreign
+        self.kind = "memory" if foreign else "deepreach-run" if run is not None else "file"
+        self._last: tuple | None = None
+
+    def load(self, system, problem: str | None, *, fmt: str = "native", norm=None,
+             flags: Mapping[str, Any] | None = None) -> Loaded:
+        """The model on ``system``, its boundary condition checked; loaded once per system.
+
+        Parameters
+        ----------
+        system : AbstractSystem
+            The system the run evaluates on (the same object again returns the same model).
+        problem : str, optional
+            ``--problem`` (``None``: the model's own, or the system's default).
+        fmt : str
+            ``native`` or ``deepreach``, for a ``file``.
+        norm : DeepReachNormalisation, optional
+            The ``--deepreach-*`` constants of a DeepReach file.
+        flags : mapping, optional
+            ``--deepreach-*`` values by name, each checked against a run folder.
+
+        Raises
+        ------
+        UsageError
+            One line, for a model that contradicts the run, does not load or breaks its
+            boundary condition grossly.
+        """
+        from ..boundary_check import boundary_check
+
+        key = (problem, fmt, norm, tuple(sorted((flags or {}).items())))
+        if self._last is not None and self._last[0] is system and self._last[1] == key:
+            return self._last[2]
+        model = self._build(system, problem, fmt, norm, flags)
+        loaded = Loaded(model, boundary_check(model).refuse_if_gross(
+            f"--checkpoint {self.checkpoint}"))
+        self._last = (system, key, loaded)
+        return loaded
+
+    def _build(self, system, problem, fmt, norm, flags):
+        from .deepreach.weights import DeepReachNormalisation, build_run_model, load_deepreach
+        from .native import load_native
+
+        if self._foreign is not None:
+            return self._foreign(system, problem or system.default_problem)
+        if self.run is not None:
+            self.run.check_flags(flags)
+            return build_run_model(self.run, system, problem)
+        if fmt == "deepreach":
+            return load_deepreach(self.checkpoint, system, problem or system.default_problem,
+                                  norm or DeepReachNormalisation())
+        return load_native(self.checkpoint, system, problem)
+
+
+def resolve(checkpoint: str | os.PathLike, epoch: int | None = None, *,
+            foreign: Callable[[Any, str], Any] | None = None) -> ModelSource:
+    """The :class:`ModelSource` of ``checkpoint``, read at most once while its files stay.
+
+    Parameters
+    ----------
+    checkpoint : path or str
+        ``--checkpoint``: a file, or a DeepReach run folder.
+    epoch : int, optional
+        ``--checkpoint-epoch`` of a run folder.
+    foreign : callable, optional
+        ``(system, problem) -> model`` for a model handed over in Python; ``checkpoint``
+        is then its id.
+
+    Raises
+    ------
+    UsageError
+        One line, for a run folder whose options cannot be read or whose checkpoint or
+        epoch is missing.
+    """
+    key = ("memory", str(checkpoint)) if foreign else _key(Path(checkpoint), epoch)
+    found = _SOURCES.get(key)
+    if found is None:
+        run = None
+        if foreign is None and find_run_folder(checkpoint) is not None:
+            run = read_run_folder(checkpoint, epoch)
+        found = ModelSource(str(checkpoint), run, foreign)
+        _SOURCES[key] = found
+        while len(_SOURCES) > KEEP:
+            _SOURCES.popitem(last=False)
+    _SOURCES.move_to_end(key)
+    return found
+
+
+def _key(path: Path, epoch) -> tuple:
+    """The path, the epoch and a fingerprint of every file the model is read from."""
+    root = find_run_folder(path)
+    if root is None:
+        files = [path, path.parent / CONFIG]  # a native model.pt needs its config.json
+    elif path.is_file():
+        files = [root / OPTIONS_FILE, path]
+    else:
+        chosen = epoch is None or isinstance(epoch, int) and not isinstance(epoch, bool)
+        files = [root / OPTIONS_FILE] + ([root / CHECKPOINTS / epoch_file(epoch)] if chosen
+                                         else [])
+    return (str(path.resolve()), repr(epoch), *(_fingerprint(f) for f in files))
+
+
+def _fingerprint(path: Path) -> tuple:
+    try:
+        stat = path.stat()
+        if not path.is_file():
+            return (str(path), None)
+        with open(path, "rb") as fh:
+            sha = hashlib.file_digest(fh, "sha256").hexdigest()
+    except OSError:
+        return (str(path), None)
+    return (str(path), stat.st_size, stat.st_mtime_ns, sha)
