@@ -97,9 +97,6 @@ def validate_options(request) -> None:
     _problem(request)
     config = training_config(opts, request.system)
     resolve_device(opts.get("device") or "cpu")
-    threads = opts.get("threads")
-    if threads is not None and int(threads) < 1:
-        raise UsageError(f"--threads {threads}: must be a positive integer")
     check_seed(opts.get("seed"))
     fmt = checkpoint_format(opts)
     if fmt not in ("native", "deepreach"):
