@@ -36,6 +36,7 @@ class Option:
     name: str
     parameter: str | None
     default: Any = None
+    kind: str = "number"  # a key of TYPES
 
 
 @dataclass(frozen=True)
@@ -83,16 +84,44 @@ class DynamicsClass:
         for spec in self.options:
             if spec.parameter is not None:
                 value = self.option(opts, spec.name, where)
-                out[spec.parameter] = _plain(value, spec.name, where)
+                check_types({spec.name: value}, {spec.name: spec.kind}, where)
+                out[spec.parameter] = float(value) if spec.kind == "number" else value
         return out
 
 
-def _plain(value: Any, name: str, where: str) -> Any:
-    if isinstance(value, bool) or isinstance(value, str):
-        return value
-    if isinstance(value, (int, float)) and math.isfinite(value):
-        return float(value)
-    raise UsageError(f"{where}: option {name}={value!r} is not a finite number or a string")
+def _number(value: Any) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool) \
+        and math.isfinite(value)
+
+
+#: What an option of each kind may hold, and how a message names it.
+TYPES: dict[str, tuple[Callable[[Any], bool], str]] = {
+    "number": (_number, "a finite number"),
+    "count": (lambda v: isinstance(v, int) and not isinstance(v, bool) and v >= 0,
+              "a non-negative integer"),
+    "text": (lambda v: isinstance(v, str), "a string"),
+    "flag": (lambda v: isinstance(v, bool), "True or False"),
+    "activation": (lambda v: isinstance(v, str) or isinstance(v, list)
+                   and all(isinstance(a, str) for a in v), "a string or a list of strings"),
+}
+
+
+def check_types(opts: Mapping[str, Any], kinds: Mapping[str, str], where: str) -> None:
+    """Refuse an option of ``opts`` whose value is not of its kind in ``kinds`` (absent or
+    ``None``: fine, the reader's default applies).
+
+    Raises
+    ------
+    UsageError
+        One line naming the option, its value and the type expected.
+    """
+    for name, kind in kinds.items():
+        if opts.get(name) is not None:
+            test, expected = TYPES[kind]
+            if not test(opts[name]):
+                raise UsageError(f"{where}: option {name}={opts[name]!r} "
+                                 f"({type(opts[name]).__name__}) is not {expected}; this is "
+                                 "not an options file DeepReach wrote (restore orig_opt.pickle)")
 
 
 def _alpha(opts: Mapping[str, Any], default: float = 1.2) -> float:
@@ -114,7 +143,7 @@ CLASSES: dict[str, DynamicsClass] = {c.name: c for c in (
     DynamicsClass(
         "Dubins3D", "dubins3d",
         (Option("goalR", "goal_r"), Option("velocity", "velocity"),
-         Option("omega_max", "omega_max"), Option("set_mode", "set_mode"),
+         Option("omega_max", "omega_max"), Option("set_mode", "set_mode", kind="text"),
          Option("angle_alpha_factor", None, 1.2)),
         state_mean=lambda opts: (0.0, 0.0, 0.0), state_var=_dubins_var,
         modes=("avoid", "reach")),

@@ -27,13 +27,18 @@ from typing import Any, NamedTuple
 from reachbench.core.errors import UsageError
 
 from ..match import check_same_system
-from .classes import DynamicsClass, dynamics_class
+from .classes import DynamicsClass, check_types, dynamics_class
 from .safe_pickle import load_namespace
 
 OPTIONS_FILE = "orig_opt.pickle"
 CHECKPOINTS = Path("training") / "checkpoints"
 FINAL = "model_final.pth"
 _EPOCH = re.compile(r"^model_epoch_(\d+)\.pth$")
+#: The type of every option reachbench reads (the dynamics class's own: :mod:`.classes`).
+OPTION_TYPES = {"dynamics_class": "text", "set_mode": "text", "model": "activation",
+                "deepReach_model": "text", "diff_model": "flag", "minWith": "text",
+                "tMin": "number", "tMax": "number", "num_hl": "count", "num_nl": "count",
+                "angle_alpha_factor": "number"}
 #: DeepReach's ``minWith`` -> the reachbench problem (``target``: a tube, the BRT).
 PROBLEMS = {"target": "brt", "none": "brs"}
 
@@ -198,6 +203,7 @@ def read_run_folder(path: str | os.PathLike, epoch: int | None = None) -> RunFol
                          "reachbench reads the system and normalisation from); copy it with the "
                          "checkpoints")
     options = load_namespace(root / OPTIONS_FILE, f"{where}: {OPTIONS_FILE}")
+    check_types(options, OPTION_TYPES, f"{where}: {OPTIONS_FILE}")
     dyn = dynamics_class(options, f"{where}: {OPTIONS_FILE}")
     overrides = dyn.parameters(options, f"{where}: {OPTIONS_FILE}")
     mode = options.get("set_mode", "avoid")
