@@ -2,11 +2,12 @@
 
 A pickle is a program: ``GLOBAL``/``STACK_GLOBAL`` name any importable callable and
 ``REDUCE``/``NEWOBJ``/``BUILD`` call it, so ``pickle.load`` on a file from the internet
-can run ``os.system``. DeepReach's options file needs exactly one global,
-``argparse.Namespace`` (built with ``NEWOBJ`` and filled by ``BUILD``); everything in
-it is plain values, whose opcodes need no global. The unpickler below resolves that
-one name and refuses every other in one line, before the object it names could be
-called: nothing in the file runs.
+can run ``os.system``. DeepReach's options file needs one global, ``argparse.Namespace``
+(built with ``NEWOBJ`` and filled by ``BUILD``; protocols 0 and 1 build it with
+``copy_reg._reconstructor(Namespace, object, None)``, admitted for exactly that);
+everything in it is plain values, whose opcodes need no global. The unpickler below
+resolves those names and refuses every other in one line, before the object it names
+could be called: nothing in the file runs.
 """
 
 from __future__ import annotations
@@ -20,8 +21,21 @@ from typing import Any
 
 from reachbench.core.errors import UsageError
 
-#: The only globals an options pickle may name.
-ALLOWED = {("argparse", "Namespace"): argparse.Namespace}
+def _reconstruct_namespace(cls: Any, base: Any, state: Any) -> argparse.Namespace:
+    """``copyreg._reconstructor`` for an empty Namespace only: pickle protocols 0 and 1
+    build a Namespace with ``_reconstructor(Namespace, object, None)``, then fill it."""
+    if cls is not argparse.Namespace or base is not object or state is not None:
+        raise pickle.UnpicklingError("copyreg._reconstructor is admitted for "
+                                     "argparse.Namespace only")
+    return argparse.Namespace()
+
+
+#: The only globals an options pickle may name (``object`` only as the base of
+#: :func:`_reconstruct_namespace`; calling it makes a bare object, which holds nothing),
+#: under their Python 3 names and the Python 2 ones protocols 0 and 1 write.
+ALLOWED = {("argparse", "Namespace"): argparse.Namespace,
+           **{(mod, "_reconstructor"): _reconstruct_namespace for mod in ("copyreg", "copy_reg")},
+           **{(mod, "object"): object for mod in ("builtins", "__builtin__")}}
 
 #: Larger than any options file: a bigger one is not an options file.
 MAX_BYTES = 1 << 20
