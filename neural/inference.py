@@ -18,8 +18,8 @@ from reachbench.core.errors import ResourceError
 from reachbench.core.models import AbstractValueModel
 from reachbench.core.value import ValueFunction
 
-from . import fused
-from .forms import ValueModel, value_and_derivatives
+from .network import fused
+from .network.forms import ValueModel, value_and_derivatives
 from .device import keep_freed_memory, torch_threads
 
 OUTSIDE = ("nan", "clamp", "extrapolate")
@@ -150,7 +150,7 @@ class NeuralValue(AbstractValueModel):
         with torch.enable_grad(), torch_threads(self.threads):
             for s, xb, tb in self._chunks(flat, taus, self.grad_batch):
                 if self._fused:  # closed-form network derivatives: no autograd graph of the net
-                    vb, tb_, xb_ = fused.value_and_derivatives(self.model, xb, tb)
+                    vb, tb_, xb_ = fused.closed_form_derivatives(self.model, xb, tb)
                 else:
                     vb, tb_, xb_ = value_and_derivatives(self.model, xb, tb, create_graph=False)
                 e = s + xb.shape[0]

@@ -7,10 +7,10 @@ Layout::
     RUN/training/checkpoints/model_epoch_NNNN.pth  {'model': state_dict, 'optimizer': ...}
 
 Everything a model needs is read from the folder: the dynamics class and its
-parameters (-> a reachbench system, :mod:`neural.deepreach_dynamics`), the network
+parameters (-> a reachbench system, :mod:`neural.io.deepreach.classes`), the network
 (``model`` activation, ``num_hl``, ``num_nl``), the time range, the set mode, the
 value form (``diff_model``, or ``deepReach_model``) and the class's normalisation.
-The options pickle is read by :func:`neural.safe_pickle.load_namespace` (nothing in it
+The options pickle is read by :func:`neural.io.deepreach.safe_pickle.load_namespace` (nothing in it
 runs); the weights with ``weights_only``.
 """
 
@@ -26,13 +26,19 @@ from typing import Any, NamedTuple
 
 from reachbench.core.errors import UsageError
 
-from .deepreach_dynamics import DynamicsClass, dynamics_class
+from ..match import check_same_system
+from .classes import DynamicsClass, check_types, dynamics_class
 from .safe_pickle import load_namespace
 
 OPTIONS_FILE = "orig_opt.pickle"
 CHECKPOINTS = Path("training") / "checkpoints"
 FINAL = "model_final.pth"
 _EPOCH = re.compile(r"^model_epoch_(\d+)\.pth$")
+#: The type of every option reachbench reads (the dynamics class's own: :mod:`.classes`).
+OPTION_TYPES = {"dynamics_class": "text", "set_mode": "text", "model": "activation",
+                "deepReach_model": "text", "diff_model": "flag", "minWith": "text",
+                "tMin": "number", "tMax": "number", "num_hl": "count", "num_nl": "count",
+                "angle_alpha_factor": "number"}
 #: DeepReach's ``minWith`` -> the reachbench problem (``target``: a tube, the BRT).
 PROBLEMS = {"target": "brt", "none": "brs"}
 
@@ -143,6 +149,19 @@ class RunFolder:
                                  f"the run folder ({folder[key]!r} from {self.root.name}/"
                                  f"{OPTIONS_FILE}); drop the flag")
 
+    def check_system(self, system) -> None:
+        """Refuse a system other than the folder's, or the folder's with other parameters."""
+        check_same_system(system, self.system_name, self.overrides, self.where,
+                          label=f"{self.dynamics.name} (reachbench system {self.system_name})",
+                          names={o.parameter: o.name for o in self.dynamics.options},
+                          origin=f" ({OPTIONS_FILE})",
+                          fix=f"; run `reachbench run {self.system_name} --checkpoint "
+                              f"{self.root}` or `reachbench verify {self.root}`")
+        mode = self.options.get("set_mode", "avoid")
+        if system.mode != mode:
+            raise UsageError(f"{self.where}: trained with set_mode={mode!r}, but {system.name} "
+                             f"is a {system.mode} problem")
+
     def summary(self) -> dict[str, Any]:
         """What the report's setup shows: the folder, the file, the class, its constants
         and the training options."""
@@ -184,6 +203,7 @@ def read_run_folder(path: str | os.PathLike, epoch: int | None = None) -> RunFol
                          "reachbench reads the system and normalisation from); copy it with the "
                          "checkpoints")
     options = load_namespace(root / OPTIONS_FILE, f"{where}: {OPTIONS_FILE}")
+    check_types(options, OPTION_TYPES, f"{where}: {OPTIONS_FILE}")
     dyn = dynamics_class(options, f"{where}: {OPTIONS_FILE}")
     overrides = dyn.parameters(options, f"{where}: {OPTIONS_FILE}")
     mode = options.get("set_mode", "avoid")
@@ -203,12 +223,9 @@ def _checkpoint_file(path: Path, root: Path, epoch: int | None) -> Path:
                              f"{path.name} already; give the run folder with the epoch, or the "
                              "file alone")
         return path
-    if epoch is None:
-        chosen = folder / FINAL
-    else:
-        if isinstance(epoch, bool) or not isinstance(epoch, int) or epoch < 0:
-            raise UsageError(f"--checkpoint-epoch {epoch!r}: must be a non-negative integer")
-        chosen = folder / f"model_epoch_{epoch:04d}.pth"
+    if epoch is not None and (isinstance(epoch, bool) or not isinstance(epoch, int) or epoch < 0):
+        raise UsageError(f"--checkpoint-epoch {epoch!r}: must be a non-negative integer")
+    chosen = folder / epoch_file(epoch)
     if chosen.is_file():
         return chosen
     epochs = available_epochs(root)
@@ -216,6 +233,11 @@ def _checkpoint_file(path: Path, root: Path, epoch: int | None) -> Path:
     what = "no final model" if epoch is None else f"no epoch {epoch}"
     fix = "pass --checkpoint-epoch N of one of them" if epochs else "copy the checkpoints too"
     raise UsageError(f"--checkpoint {path}: {what} ({chosen.relative_to(root)}); {have}; {fix}")
+
+
+def epoch_file(epoch: int | None) -> str:
+    """The checkpoint file of ``epoch`` in ``training/checkpoints`` (``None``: the final one)."""
+    return FINAL if epoch is None else f"model_epoch_{epoch:04d}.pth"
 
 
 def available_epochs(root: str | os.PathLike) -> list[int]:
@@ -237,14 +259,14 @@ class LoadedRun(NamedTuple):
 
     system_name: str
     overrides: dict[str, Any]
-    model: Any  # neural.forms.ValueModel
+    model: Any  # neural.network.forms.ValueModel
     options: dict[str, Any]
 
 
 def load_run_folder(path: str | os.PathLike, epoch: int | None = None, *, system=None,
                     problem: str | None = None,
                     flags: Mapping[str, Any] | None = None) -> LoadedRun:
-    """Load a DeepReach run folder as a :class:`~neural.forms.ValueModel`.
+    """Load a DeepReach run folder as a :class:`~neural.network.forms.ValueModel`.
 
     Parameters
     ----------
@@ -280,9 +302,9 @@ def load_run_folder(path: str | os.PathLike, epoch: int | None = None, *, system
         options pickle, an unknown or missing dynamics class, a missing checkpoint or
         epoch, a state dict of the wrong shape, a contradicting system or problem.
     """
-    from .deepreach_load import build_model
+    from .weights import build_run_model
 
     run = read_run_folder(path, epoch)
     run.check_flags(flags)
-    model = build_model(run, system, problem)
+    model = build_run_model(run, system, problem)
     return LoadedRun(run.system_name, dict(run.overrides), model, dict(run.options))

@@ -10,8 +10,9 @@ from reachbench.core.errors import UsageError
 
 from .checkpoint import (CONFIG, LOG, LOG_HASH, MODEL, MODEL_HASH, DamagedFile,
                          check_config_hash, check_file_hash, read_config, read_state_dict)
-from .forms import ModelSpec, ValueModel
-from .trainer import FORMAT
+from .match import check_same_system
+from ..network.forms import ModelSpec, ValueModel
+from ..training.trainer import FORMAT
 
 #: The entries of ``config.json`` a model cannot be rebuilt without.
 REQUIRED = ("system", "parameters", "problem", "spec")
@@ -41,7 +42,7 @@ def load_native(path: str | os.PathLike, system=None, problem: str | None = None
     ------
     UsageError
         When the config is missing, malformed or does not match, or the weights
-        do not fit it or their recorded hash (:class:`~neural.checkpoint.DamagedFile`).
+        do not fit it or their recorded hash (:class:`~neural.io.checkpoint.DamagedFile`).
     """
     from reachbench.core.systems import make_system
 
@@ -61,7 +62,7 @@ def load_native(path: str | os.PathLike, system=None, problem: str | None = None
         spec = ModelSpec(**cfg["spec"])
         if system is None:
             system = trained
-        _check_same_system(system, trained, where)
+        check_same_system(system, trained.name, trained.parameters(), where)
         model = ValueModel(system, cfg["problem"], spec)
     except (TypeError, ValueError, KeyError) as exc:  # a config edited into nonsense
         raise UsageError(f"{where}: {CONFIG} does not describe a model "
@@ -106,7 +107,7 @@ def load_finished(workdir: str | os.PathLike, system, where: str) -> tuple[Value
     Raises
     ------
     UsageError
-        (:class:`~neural.checkpoint.DamagedFile` for a hash mismatch) starting with
+        (:class:`~neural.io.checkpoint.DamagedFile` for a hash mismatch) starting with
         ``where``, when ``model.pt``, ``config.json`` or ``training_log.csv`` is not
         exactly what the run wrote, or the model cannot be rebuilt.
     """
@@ -143,16 +144,3 @@ def _read_native_config(path: Path, where: str) -> dict[str, Any]:
         raise UsageError(f"{where}: {cfg_path}: spec and parameters must be JSON objects")
     return cfg
 
-
-def _check_same_system(system, trained, where: str) -> None:
-    if system.name != trained.name:
-        raise UsageError(f"{where} was trained for {trained.name}, not {system.name}")
-    mine, theirs = system.parameters(), trained.parameters()
-    for key, value in theirs.items():
-        if key == "horizon":
-            if mine[key] > value + 1e-9:
-                raise UsageError(f"{where} was trained up to horizon {value:g}; "
-                                 f"pass --horizon <= {value:g}")
-        elif mine.get(key) != value:
-            raise UsageError(f"{where} was trained with {key}={value!r}, not "
-                             f"{mine.get(key)!r}; pass --set {key}={value}")
