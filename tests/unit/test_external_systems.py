@@ -189,6 +189,7 @@ BAD = {
                    "from reachbench.core.systems import ControlAffineSystem\n"
                    "@dataclass\nclass MySystem(ControlAffineSystem):\n    pass\n",
                    "MySystem", "must be a frozen dataclass"),
+    "notsys.py": ("class Helper:\n    pass\n", "Nope", "defines no 'Nope'; its classes: Helper$"),
     "abstract.py": ("from dataclasses import dataclass\n"
                     "from reachbench.core.systems import ControlAffineSystem\n"
                     "@dataclass(frozen=True)\nclass MySystem(ControlAffineSystem):\n"
@@ -213,6 +214,37 @@ def test_a_bad_spec_is_one_line_exit_2_nothing_written(tmp_path, capsys, case):
     assert len(err.splitlines()) == 1
     assert re.search(pattern, err), err
     assert not out.exists() and not (tmp_path / "results").exists()
+
+
+#: A valid system whose construction raises (issue 26): the error the user's code raised.
+RAISING = {
+    "runtime": ("raise RuntimeError('licence expired')", "RuntimeError: licence expired"),
+    "value": ("raise ValueError('radius too large')", "ValueError: radius too large"),
+    "key": ("{}['missing']", "KeyError: 'missing'"),
+}
+
+
+@pytest.mark.parametrize("command", ["run", "check-system"])
+@pytest.mark.parametrize("case", sorted(RAISING))
+def test_a_system_whose_constructor_raises_is_one_line_exit_2(tmp_path, capsys, command, case):
+    body, words = RAISING[case]
+    path = tmp_path / "bad.py"
+    path.write_text(TINY_SYSTEM + textwrap.dedent(f'''
+
+        @dataclass(frozen=True)
+        class Bad(TinyWall):
+            def __post_init__(self):
+                {body}
+        '''))
+    if command == "run":
+        rc, out = _run(tmp_path, f"{path}:Bad")
+        assert not out.exists() and not (tmp_path / "results").exists()
+    else:
+        rc = main(["check-system", f"{path}:Bad"])
+    err = capsys.readouterr().err.strip()
+    assert rc == 2
+    assert len(err.splitlines()) == 1, err
+    assert "building Bad failed" in err and words in err and "--set" not in err, err
 
 
 def test_unknown_name_mentions_the_ways_to_give_a_system():

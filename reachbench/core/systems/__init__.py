@@ -108,17 +108,24 @@ def make_system(name: str, overrides: dict[str, Any] | None = None) -> AbstractS
                 f"valid: {', '.join(defaults)}"
             )
         kwargs[key] = _convert(value, defaults[key], key, name) if isinstance(value, str) else value
+    builtin = SYSTEMS.get(name) is cls
     try:
         system = cls(**kwargs)
         system.validate()
-    except (TypeError, AttributeError) as exc:
-        if SYSTEMS.get(name) is cls:  # a built-in's own bug: keep its traceback
+    except ValueError as exc:  # a parameter out of range: the value given, or a built-in's default
+        if builtin or kwargs:
+            raise UsageError(f"--set {exc} (system {name}; see `reachbench list systems`)") from None
+        raise UsageError(_build_failed(name, cls, exc)) from None
+    except Exception as exc:  # noqa: BLE001 - the user's constructor: any failure is theirs
+        if builtin:  # a built-in's own bug: keep its traceback
             raise
-        raise UsageError(f"system {name!r}: building it failed: {type(exc).__name__}: "
-                         f"{exc}") from None
-    except ValueError as exc:
-        raise UsageError(f"--set {exc} (system {name}; see `reachbench list systems`)") from None
+        raise UsageError(_build_failed(name, cls, exc)) from None
     return system
+
+
+def _build_failed(name: str, cls: type, exc: Exception) -> str:
+    return (f"system {name!r}: building {cls.__name__} failed: {type(exc).__name__}: {exc} "
+            "(raised by its constructor, __post_init__ or validate; fix the class)")
 
 
 __all__ = [

@@ -83,9 +83,9 @@ def load_class(spec: str) -> type[AbstractSystem]:
 
 
 def _classes(module: Any) -> list[str]:
+    """The classes ``module`` defines (not those it imports), systems or not."""
     return sorted(n for n, v in vars(module).items()
-                  if isinstance(v, type) and issubclass(v, AbstractSystem)
-                  and v.__module__ == module.__name__)
+                  if isinstance(v, type) and v.__module__ == module.__name__)
 
 
 def _import_file(path: Path, spec: str) -> Any:
