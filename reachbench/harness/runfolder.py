@@ -110,7 +110,8 @@ def check_results(text) -> Path:
             raise UsageError(f"--results {path}: {path / part} is a file, and it must be a "
                              f"folder (reachbench keeps its {part} there); move it or choose "
                              "another --results")
-    _check_parents("--results", path)
+    if not path.is_dir():  # only a folder still to be made needs a writable parent: an
+        _check_parents("--results", path)  # existing one may be a shared read-only cache
     return path
 
 

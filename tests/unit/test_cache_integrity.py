@@ -179,6 +179,23 @@ def test_a_run_on_a_read_only_populated_cache_reads_it(tmp_path, capsys, refuse_
     assert "reused cached ground truth" in out
 
 
+def test_a_read_only_results_in_a_read_only_parent_serves_its_entries(
+        tmp_path, capsys, refuse_writes, monkeypatch):
+    """Issue 26: a shared cache mounted read-only, its parent too, was refused as
+    "PARENT is not writable" although every entry the run needs is there."""
+    shared = tmp_path / "shared"
+    results = shared / "r"
+    assert _run(capsys, *FAST, "--out", str(tmp_path / "a"), "--results", str(results))[0] == 0
+    refuse_writes(shared)
+    real_access = os.access
+    monkeypatch.setattr(os, "access", lambda path, mode, *a, **kw: False if (
+        os.path.abspath(os.fspath(path)).startswith(str(shared)) and mode & os.W_OK)
+        else real_access(path, mode, *a, **kw))
+    code, out, err = _run(capsys, *FAST, "--out", str(tmp_path / "b"), "--results", str(results))
+    assert code == 0, err
+    assert "reused cached ground truth" in out
+
+
 def test_a_run_needing_a_write_to_a_read_only_cache_is_one_line(tmp_path, capsys, refuse_writes):
     results = tmp_path / "r"
     results.mkdir()
