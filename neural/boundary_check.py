@@ -36,6 +36,8 @@ class BoundaryCheck:
         Least-squares fit ``V(x, 0) ~ slope * b + c`` and the correlation of the two.
     samples : int
         Number of states.
+    nan, infinite : int
+        States where ``V(x, 0)`` is NaN, or infinite (``max`` and ``rms`` are then inf).
     """
 
     max: float
@@ -44,6 +46,8 @@ class BoundaryCheck:
     slope: float
     correlation: float
     samples: int
+    nan: int = 0
+    infinite: int = 0
 
     @property
     def relative(self) -> float:
@@ -53,10 +57,15 @@ class BoundaryCheck:
     def gross(self) -> bool:
         return not self.relative <= GROSS
 
+    def nonfinite(self) -> str:
+        """``"NaN at 3 of 4,096 states"`` (and inf), what the model returned at ``tau = 0``."""
+        parts = [f"{word} at {k:,}" for word, k in (("NaN", self.nan), ("inf", self.infinite)) if k]
+        return f"{' and '.join(parts)} of {self.samples:,} states"
+
     def cause(self) -> str:
         """The likely cause of a gross error, from the shape of ``V(., 0)`` against ``b``."""
-        if not np.isfinite(self.max):
-            return "the network returns non-finite values (damaged weights)"
+        if self.nan or self.infinite:
+            return f"the model returns {self.nonfinite()}: V must be finite everywhere"
         if self.correlation > 0.9:
             return (f"V(x, 0) follows l(x) but scaled by {self.slope:.3g} and/or shifted: the "
                     "value normalisation (value_mean, value_var / value_normto) or the value "
@@ -87,7 +96,8 @@ def boundary_check(model, samples: int = SAMPLES, seed: int = 0) -> BoundaryChec
         corr, slope = 0.0, 0.0
     return BoundaryCheck(max=float(np.abs(err).max()) if finite else float("inf"),
                          rms=float(np.sqrt(np.mean(err**2))) if finite else float("inf"),
-                         span=span, slope=slope, correlation=corr, samples=samples)
+                         span=span, slope=slope, correlation=corr, samples=samples,
+                         nan=int(np.isnan(v).sum()), infinite=int(np.isinf(v).sum()))
 
 
 def check_boundary(model, where: str, samples: int = SAMPLES) -> BoundaryCheck:
@@ -99,6 +109,10 @@ def check_boundary(model, where: str, samples: int = SAMPLES) -> BoundaryCheck:
         When the largest error exceeds :data:`GROSS` of the range of ``b`` on the sample.
     """
     check = boundary_check(model, samples)
+    if check.nan or check.infinite:  # no error to size: say what the model returned
+        raise UsageError(f"{where}: the model returned {check.nonfinite()} of the domain at "
+                         "tau = 0, where it must equal l(x); V must be finite everywhere (a "
+                         "network: its weights may be damaged)")
     if check.gross:
         raise UsageError(f"{where}: the model breaks its boundary condition V(x, 0) = l(x): "
                          f"max error {check.max:.3g} is {check.relative:.0%} of the range of l "
