@@ -56,11 +56,9 @@ def reach_scores(reference: np.ndarray, approx: np.ndarray) -> dict:
     """MSE and the volume errors named for a reach problem (% of the domain)."""
     from reachbench.evaluation.metrics import brt_errors, value_errors
 
-    v, b = value_errors(reference, approx), brt_errors(reference, approx)
-    # brt_errors names the sides for avoid: its false-unsafe (marked in the set, truly
-    # out) is a reach problem's false-reach.
+    v, b = value_errors(reference, approx), brt_errors(reference, approx, "reach")
     return {"mse": v["mse"], "volume_error_pct": b["volume_error_pct"],
-            "false_reach_pct": b["false_unsafe_pct"], "false_unreach_pct": b["false_safe_pct"],
+            "false_reach_pct": b["false_reach_pct"], "false_unreach_pct": b["false_unreach_pct"],
             "reference_volume_pct": b["reference_volume_pct"],
             "approx_volume_pct": b["approx_volume_pct"]}
 

@@ -108,18 +108,24 @@ def _write_csv(frame, path: Path, flag: str) -> None:
 def _run_metrics(folder: str | os.PathLike, with_manifest: bool = False):
     """A run's metric table (and, on request, its manifest), with one-line errors."""
     from reachbench.reporting.report import load_run
+    from reachbench.reporting.split import current_names, frame_sense
     from reachbench.reporting.tables import read_metrics
 
     _, manifest = load_run(folder)  # validates the folder (one-line errors)
     frame = read_metrics(Path(folder) / "metrics.csv")  # strictly: a run's columns
+    frame = current_names(frame, frame_sense(frame, manifest))
     return (frame, manifest) if with_manifest else frame
 
 
 # -- check ---------------------------------------------------------------------------------------
 def _update_baseline(folder: Path, path: Path) -> int:
+    from reachbench.reporting.split import current_names, frame_sense
+
     check_destination(path, "--baseline")
     old = read_baseline(path) if path.exists() else None
     frame, manifest = _run_metrics(folder, with_manifest=True)
+    if old is not None:  # tolerances of a baseline written before issue 26 carry over
+        old = current_names(old, frame_sense(frame))
     records = manifest.get("solver_records") or {}
     new = updated_baseline(frame, old,
                            {name: bool(r.get("trained", True)) for name, r in records.items()})
@@ -132,6 +138,7 @@ def _update_baseline(folder: Path, path: Path) -> int:
 
 
 def cmd_check(args) -> int:
+    from reachbench.reporting.split import current_names, frame_sense, split_legend
     from reachbench.reporting.tables import key_label, markdown_table
 
     path = Path(args.baseline)
@@ -143,6 +150,7 @@ def cmd_check(args) -> int:
     baseline = read_baseline(path)
     if baseline.empty:  # a gate that checks nothing must not pass
         raise UsageError(f"--baseline {path} holds no metrics; write one with --update")
+    baseline = current_names(baseline, frame_sense(run))  # one written before issue 26
     rows = check_run(run, baseline)
     moved = [r for r in rows if r.current != r.baseline
              and not (math.isnan(r.current) and math.isnan(r.baseline))]
@@ -154,6 +162,9 @@ def cmd_check(args) -> int:
                   if r.status == "worse" else r.status} for r in shown]
         print(markdown_table(lines, ["metric", "baseline", "current", "change", "allowed",
                                      "better", "status"]))
+        legend = split_legend(r.key[1] for r in shown)
+        if legend:
+            print(legend)
     worse = [r for r in rows if r.status == "worse"]
     improved = [r for r in rows if r.status == "improved"]
     print(f"{len(rows)} metrics checked against {path}: {len(worse)} worse than allowed, "
@@ -193,6 +204,7 @@ def compare_runs(a, b) -> list[dict[str, Any]]:
 def cmd_compare(args) -> int:
     import pandas as pd
 
+    from reachbench.reporting.split import split_legend
     from reachbench.reporting.tables import markdown_table
 
     if args.csv:
@@ -206,6 +218,9 @@ def cmd_compare(args) -> int:
         _write_csv(pd.DataFrame(rows, columns=columns), args.csv, "--csv")
     print(f"A = {args.run_a}\nB = {args.run_b}\n")
     print(markdown_table(rows, columns))
+    legend = split_legend(r["metric"].split(" ", 1)[0] for r in rows)
+    if legend:
+        print(legend)
     if args.csv:
         print(f"\nwritten to {args.csv}")
     return 0

@@ -10,6 +10,12 @@ therefore ``100 * (number of nodes) / (total number of nodes)``. Nodes where
 either array is not finite are left out of both counts.
 
 The BRT is ``{V <= 0}``; a node is *marked safe* when ``V > 0``.
+
+The volume split names its two sides by the problem's sense (``system.mode``): for
+*avoid*, ``{V <= 0}`` is the unsafe set, and a truly unsafe node marked safe
+(``false_safe_pct``) is the dangerous side; for *reach* (reach-avoid included),
+``{V <= 0}`` is the set that can reach the target, and a node marked able to reach it
+that cannot (``false_reach_pct``) is the dangerous side (:data:`VOLUME_SPLIT`).
 """
 
 from __future__ import annotations
@@ -74,18 +80,55 @@ def boundary_band(reference, width: float) -> np.ndarray:
         return np.abs(ref) <= width
 
 
-def brt_errors(reference, approx) -> dict[str, float]:
+#: The two sides of the volume split per sense (``system.mode``), the dangerous one first.
+VOLUME_SPLIT: Mapping[str, tuple[str, str]] = {
+    "avoid": ("false_safe_pct", "false_unsafe_pct"),
+    "reach": ("false_reach_pct", "false_unreach_pct"),
+}
+
+
+def split_names(sense: str) -> tuple[str, str, str]:
+    """``(dangerous, conservative, bound)``: the split's metric names for ``sense``.
+
+    ``bound`` names the 95 % upper end of the dangerous share on sampled states.
+
+    Raises
+    ------
+    ValueError
+        For a sense other than ``"avoid"`` and ``"reach"``.
+    """
+    if sense not in VOLUME_SPLIT:
+        raise ValueError(f"sense {sense!r} is not one of {', '.join(VOLUME_SPLIT)}")
+    danger, conservative = VOLUME_SPLIT[sense]
+    return danger, conservative, danger.replace("_pct", "_ucb95_pct")
+
+
+def split_label(metric: str) -> str:
+    """``false_reach_pct`` -> ``false-reach``: a side of the split in running text."""
+    return metric.removesuffix("_pct").replace("_", "-")
+
+
+def brt_errors(reference, approx, sense: str = "avoid") -> dict[str, float]:
     """Disagreement of the BRTs ``{approx <= 0}`` and ``{reference <= 0}``.
 
     Percentages are of the whole domain volume (see the module's volume convention).
 
+    Parameters
+    ----------
+    reference, approx : array_like
+        Values on the same nodes.
+    sense : {"avoid", "reach"}
+        The problem's ``system.mode``: it names the two sides of the split.
+
     Returns
     -------
     dict
-        ``false_safe_pct``: truly unsafe (reference ``V <= 0``) but marked safe
-        (approx ``V > 0``), the dangerous error; ``false_unsafe_pct``: the reverse
-        (conservatism); ``volume_error_pct``: their sum, the paper's "BRT volume
-        error" (the symmetric difference); ``iou``: intersection over union of the
+        For avoid, ``false_safe_pct``: truly unsafe (reference ``V <= 0``) but marked
+        safe (approx ``V > 0``), the dangerous error, and ``false_unsafe_pct``: the
+        reverse (conservatism). For reach, ``false_reach_pct``: marked able to reach
+        the target (approx ``V <= 0``) but truly unable, the dangerous error, and
+        ``false_unreach_pct``: the reverse. ``volume_error_pct``: their sum, the paper's
+        "BRT volume error" (the symmetric difference); ``iou``: intersection over union of the
         two BRTs (1 when both are empty); ``reference_volume_pct`` and
         ``approx_volume_pct``: the two BRT volumes; ``volume_difference_pct``:
         approx minus reference volume (negative: optimistic).
@@ -95,17 +138,18 @@ def brt_errors(reference, approx) -> dict[str, float]:
     total = int(keep.sum())
     if total == 0:  # callers refuse such a solver first (evaluation.finite.check_finite)
         raise ValueError("no node where both value arrays are finite")
+    danger, conservative, _ = split_names(sense)
     in_ref = (ref <= 0) & keep
     in_app = (app <= 0) & keep
-    false_safe = int(np.count_nonzero(in_ref & ~in_app))
-    false_unsafe = int(np.count_nonzero(in_app & ~in_ref))
+    missed = int(np.count_nonzero(in_ref & ~in_app))  # in the reference's set only
+    added = int(np.count_nonzero(in_app & ~in_ref))  # in the solver's set only
     inter = int(np.count_nonzero(in_ref & in_app))
-    union = inter + false_safe + false_unsafe
+    union = inter + missed + added
     pct = 100.0 / total
     return {
-        "volume_error_pct": (false_safe + false_unsafe) * pct,
-        "false_safe_pct": false_safe * pct,
-        "false_unsafe_pct": false_unsafe * pct,
+        "volume_error_pct": (missed + added) * pct,
+        danger: (missed if sense == "avoid" else added) * pct,
+        conservative: (added if sense == "avoid" else missed) * pct,
         "iou": inter / union if union else 1.0,
         "reference_volume_pct": int(in_ref.sum()) * pct,
         "approx_volume_pct": int(in_app.sum()) * pct,
@@ -134,9 +178,16 @@ METRICS: Mapping[str, MetricInfo] = {
     "band_mse": MetricInfo("", "lower", "MSE on the band |V_ref| <= width around the BRT boundary"),
     "band_mae": MetricInfo("", "lower", "MAE on the band around the BRT boundary"),
     "band_max_error": MetricInfo("", "lower", "largest absolute error on the band"),
-    "volume_error_pct": MetricInfo("%", "lower", "BRT volume error: false-safe + false-unsafe"),
-    "false_safe_pct": MetricInfo("%", "lower", "truly unsafe states marked safe (dangerous)"),
-    "false_unsafe_pct": MetricInfo("%", "lower", "truly safe states marked unsafe"),
+    "volume_error_pct": MetricInfo(
+        "%", "lower", "BRT volume error: the two sides of the split (false-safe + false-unsafe, "
+                      "or false-reach + false-unreach)"),
+    "false_safe_pct": MetricInfo(
+        "%", "lower", "avoid: truly unsafe states marked safe (dangerous)"),
+    "false_unsafe_pct": MetricInfo("%", "lower", "avoid: truly safe states marked unsafe"),
+    "false_reach_pct": MetricInfo(
+        "%", "lower", "reach: states marked able to reach the target that cannot (dangerous)"),
+    "false_unreach_pct": MetricInfo(
+        "%", "lower", "reach: states able to reach the target marked unable"),
     "iou": MetricInfo("", "higher", "intersection over union of the two BRTs"),
     "brt_volume_pct": MetricInfo("%", "equal", "the solver's BRT volume"),
     "set_beyond_boundary_pct": MetricInfo(
@@ -147,6 +198,8 @@ METRICS: Mapping[str, MetricInfo] = {
         "bool", "equal", "1: scored on its finite part only (--score-finite-part)"),
     "false_safe_ucb95_pct": MetricInfo(
         "%", "lower", "two-sided 95 % Clopper-Pearson upper end of a sampled false-safe share"),
+    "false_reach_ucb95_pct": MetricInfo(
+        "%", "lower", "two-sided 95 % Clopper-Pearson upper end of a sampled false-reach share"),
     "volume_difference_pct": MetricInfo("%", "equal", "BRT volume minus the reference's"),
     "rollout_marked_safe": MetricInfo("count", "info", "rolled-out initial states marked safe"),
     "rollout_violations": MetricInfo("count", "lower", "marked-safe rollouts that entered the target"),

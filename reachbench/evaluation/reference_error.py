@@ -24,7 +24,7 @@ Richardson estimate of the fine solution's error, ``e_f = F_s |V_f - V_c| / (r**
 * BRT volume uncertainty: the volume of the fine nodes whose sign the reference cannot
   certify, ``|V_f| <= e_f`` (``e_f`` interpolated linearly). A node on the wrong side
   has ``|V_f| <= |V_f - V|``, so while ``e_f`` bounds the error this bounds the BRT
-  error (false-safe plus false-unsafe). The net volume change scaled by Richardson
+  error (both sides of the volume split). The net volume change scaled by Richardson
   would not: opposite errors cancel in it (on Air3D: a quarter to a half of the truth).
 * Zero level (``zero_level_rms`` / ``_max``): the same Richardson estimate at points
   of the fine solution's zero level, where verdicts are made, with its own order rule
@@ -255,8 +255,9 @@ _RESOLUTION = {
     "mse": ("value_rms", 2), "mae": ("value_mae", 1), "max_error": ("value_max", 1),
     "band_mse": ("near_zero_rms", 2), "band_mae": ("band_mae", 1),
     "band_max_error": ("near_zero_max", 1),
-    **dict.fromkeys(("volume_error_pct", "false_safe_pct", "false_unsafe_pct",
-                     "volume_difference_pct", "iou"), ("volume_uncertainty_pct", 1)),
+    **dict.fromkeys(("volume_error_pct", "false_safe_pct", "false_unsafe_pct", "false_reach_pct",
+                     "false_unreach_pct", "volume_difference_pct", "iou"),
+                    ("volume_uncertainty_pct", 1)),
 }
 
 

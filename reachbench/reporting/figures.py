@@ -3,8 +3,9 @@
 Every figure is a small PNG written atomically without volatile metadata, so a
 rerun with the same numbers gives the same bytes. Colours of the BRT overlay
 follow the DeepReach paper (Fig. 1): overlap in green, disagreement in pink
-(dark pink: false-safe, the reference BRT the solver misses; light pink:
-false-unsafe). Shared helpers live in :mod:`reachbench.reporting.plotting`, rollout
+(dark pink: the reference's set the solver misses, false-safe in an avoid problem and
+false-unreach in a reach problem; light pink: the reverse, false-unsafe or false-reach).
+Shared helpers live in :mod:`reachbench.reporting.plotting`, rollout
 figures in :mod:`reachbench.reporting.rollout_figures`.
 """
 
@@ -263,6 +264,15 @@ class _OnSlice:
         return np.asarray(self.model.value(flat, tau), dtype=float).reshape(states.shape[:-1])
 
 
+def _split_sides(system) -> tuple[str, str]:
+    """The labels of the reference's set only and the solver's set only, by the sense."""
+    from reachbench.evaluation.metrics import split_label, split_names
+
+    danger, conservative, _ = split_names(system.mode)
+    sides = (danger, conservative) if system.mode == "avoid" else (conservative, danger)
+    return split_label(sides[0]), split_label(sides[1])
+
+
 def _sampled_comparisons(out, system, models, reference, manifest, add) -> None:
     """Slices of each solver against a reference that lives on samples (a projection or a
     bound): the value function on the plot plane, evaluated there and nowhere else."""
@@ -278,13 +288,14 @@ def _sampled_comparisons(out, system, models, reference, manifest, add) -> None:
         if name == reference:
             continue
         labels = (("both sets", "the bound's set only", f"{name}'s set only")
-                  if kind == "bounds" else ("both BRTs", "false-safe", "false-unsafe"))
+                  if kind == "bounds" else ("both BRTs", *_split_sides(system)))
         plot_value_comparison(ref, _OnSlice(model, grid, horizon), system,
                               out / f"value_comparison_{name}.png", names=(reference, name),
                               labels=labels)
         colours = ("overlap green, pink where they differ (dark: the bound's set only, light: "
                    f"{name}'s only)" if kind == "bounds" else
-                   "overlap green, disagreement pink (dark: false-safe, light: false-unsafe)")
+                   "overlap green, disagreement pink (dark: {}, light: {})".format(
+                       *_split_sides(system)))
         add(f"value_comparison_{name}.png",
             f"Value slices at tau = T ({where}) of the {reference} reference (left) and {name} "
             f"(middle), evaluated on the slice; their sets overlaid (right): {colours}.")
@@ -306,12 +317,13 @@ def run_figures(folder: Path, system, values: Mapping[str, Any], models: Mapping
         for name, vf in values.items():
             if name == reference or vf.grid.shape != ref.grid.shape:
                 continue
+            missed, added = _split_sides(system)
             plot_value_comparison(ref, vf, system, out / f"value_comparison_{name}.png",
-                                  names=(reference, name))
+                                  names=(reference, name), labels=("both BRTs", missed, added))
             add(f"value_comparison_{name}.png",
                 f"Value slices at tau = T ({where}) of {reference} (left) and {name} (middle); "
                 "their BRTs overlaid (right): overlap green, disagreement pink "
-                "(dark: false-safe, light: false-unsafe).")
+                f"(dark: {missed}, light: {added}).")
             plot_error_map(ref, vf, system, out / f"error_map_{name}.png", name=name)
             add(f"error_map_{name}.png", f"Error of {name} against {reference} at tau = T: "
                 "signed on the slice, largest absolute over the remaining axes.")

@@ -3,8 +3,8 @@
 Every figure is a small PNG written atomically without volatile metadata, so a
 rerun with the same numbers gives the same bytes. Colours of the BRT overlay
 follow the DeepReach paper (Fig. 1): overlap in green, disagreement in pink
-(dark pink: false-safe, the reference BRT the solver misses; light pink:
-false-unsafe).
+(dark pink: the reference's set the solver misses, false-safe in an avoid problem and
+false-unreach in a reach problem; light pink: the reverse).
 """
 
 from __future__ import annotations

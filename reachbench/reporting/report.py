@@ -21,27 +21,26 @@ from reachbench.core.errors import UsageError
 from reachbench.core.io import write_text
 from reachbench.reporting.blocks import (Bullets, Figure, Heading, Paragraph, Report,  # noqa: F401
                                          Table, fmt, to_html, to_markdown)
+from reachbench.evaluation.metrics import split_label, split_names
 from reachbench.evaluation.verify import TERMS
 from reachbench.reporting.conformal_figure import protocol_section
 from reachbench.reporting.rollout_report import rollout_section
+from reachbench.reporting.split import SPLIT_DEFINITION, current_names, frame_sense
 
 log = logging.getLogger(__name__)
 
 VALUE_METRICS = ("mse", "mae", "max_error", "band_mse", "band_mae", "band_max_error")
-BRT_METRICS = ("volume_error_pct", "false_safe_pct", "false_unsafe_pct", "iou",
-               "volume_difference_pct")
+BRT_METRICS = ("volume_error_pct", "false_safe_pct", "false_unsafe_pct", "false_reach_pct",
+               "false_unreach_pct", "iou", "volume_difference_pct")
 BOUND_METRICS = ("bound_certain_error_pct", "bound_certain_error_ucb95_pct",
                  "bound_certain_error_of_set_pct", "bound_set_pct", "three_way_region_pct",
                  "three_way_tested", "three_way_consistent_pct", "three_way_escaped_pct",
                  "three_way_escaped_own_pct", "three_way_escaped_bound_pct",
                  "three_way_unverified_pct")
+#: The report's definitions; the volume split's (by sense, SPLIT_DEFINITION) goes second.
 DEFINITIONS = [
     "Volumes are percentages of the domain: every node of the uniform evaluation grid "
     "stands for one equal cell.",
-    "BRT = {V <= 0}; a state is marked safe when V(x, T) > 0. False-safe: truly unsafe "
-    "(reference V <= 0) but marked safe, the dangerous error; false-unsafe: the reverse. "
-    "BRT volume error = false-safe + false-unsafe (the DeepReach paper's definition). "
-    "IoU = |both BRTs| / |either BRT|.",
     "Band metrics use the nodes with |V_ref| <= band width around the reference BRT boundary.",
     "Beyond the set at tau=0 (sampled states): the share of the domain in a solver's set "
     "{V <= 0} but not in the boundary condition's {V(x, 0) <= 0}; near 0 where the true set "
@@ -103,7 +102,9 @@ def build_report(frame, manifest: Mapping[str, Any], folder: Path) -> Report:
     members = [s for s in solvers if ref and s.startswith(f"{ref}/")]  # a bound's low solves
     solvers = [s for s in solvers if s not in members]
     others = [s for s in solvers if s != ref]
-    rep.blocks += _headline(lookup, solvers, ref, [tau_text(t) for t in ev.get("times", [])])
+    sense = frame_sense(frame)
+    rep.blocks += _headline(lookup, solvers, ref, [tau_text(t) for t in ev.get("times", [])],
+                            sense)
     rep.blocks += _setup(manifest, ev)
     taus = [tau_text(t) for t in ev.get("times", [])]
     if ref and others and taus:
@@ -150,7 +151,8 @@ def build_report(frame, manifest: Mapping[str, Any], folder: Path) -> Report:
     rep.blocks.append(Table(["metric", "unit", *cols],
                             [[ln["metric"], str(ln["unit"] or "")] + [fmt(ln.get(c)) for c in cols]
                              for ln in lines]))
-    rep.blocks += [Heading("Definitions"), Bullets(DEFINITIONS)]
+    rep.blocks += [Heading("Definitions"),
+                   Bullets([DEFINITIONS[0], SPLIT_DEFINITION[sense], *DEFINITIONS[1:]])]
     return rep
 
 
@@ -166,8 +168,9 @@ def _nonfinite(ev) -> str:
     return "Non-finite values (NaN or inf) on the evaluation set: " + "; ".join(parts) + "."
 
 
-def _headline(lookup, solvers, ref, taus) -> list[Any]:
+def _headline(lookup, solvers, ref, taus, sense: str = "avoid") -> list[Any]:
     """One line per solver: accuracy at tau = T and the verdict of its rollouts."""
+    danger = split_names(sense)[0]
     t = taus[-1] if taus else ""
     bound = any(m == "bound_certain_error_pct" for (_, m, _, _) in lookup)
     rows = []
@@ -183,7 +186,7 @@ def _headline(lookup, solvers, ref, taus) -> list[Any]:
                f"({fmt(get('bound_certain_error_ucb95_pct', t, ''))})"
                if get("bound_certain_error_pct", t, "") is not None else ""] if bound else
               [fmt(get("mse", t, "")), fmt(get("volume_error_pct", t, "")),
-               fmt(get("false_safe_pct", t, "")), fmt(get("iou", t, ""))]),
+               fmt(get(danger, t, "")), fmt(get("iou", t, ""))]),
             f"{fmt(k)} / {fmt(n)}" if n is not None else "",
             f"{fmt(rate)} ({fmt(ucb)})"
             if n is not None else "",
@@ -196,7 +199,8 @@ def _headline(lookup, solvers, ref, taus) -> list[Any]:
         return []
     return [Heading("Summary"), Table(
         ["solver", *([f"certain errors % @ tau={t} (95 % UCB)"] if bound else
-                     [f"MSE @ tau={t}", "BRT volume error %", "false-safe %", "IoU"]),
+                     [f"MSE @ tau={t}", "BRT volume error %",
+                      f"{split_label(danger)} % (dangerous)", "IoU"]),
          "failures / marked (avoid: violations / marked safe)", "rate % (95 % UCB)",
          "conservatism %", "delta", "recovered volume %"], rows,
         caption="Accuracy against the reference at tau = T; rollouts against the reference's "
@@ -338,7 +342,8 @@ def load_run(folder: str | os.PathLike):
     raw = read_table(folder / "metrics.csv", RUN_COLUMNS)  # one-line errors, as above
     rows = [{k: v for k, v in r.items() if k == "value" or not _blank(v)}
             for r in raw.to_dict("records")]
-    return metrics_frame(rows), manifest
+    frame = metrics_frame(rows)
+    return current_names(frame, frame_sense(frame, manifest)), manifest
 
 
 def _blank(v: Any) -> bool:

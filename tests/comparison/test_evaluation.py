@@ -20,9 +20,10 @@ OPTIONS = {"accuracy": "low", "rollout_samples": 1500, "rollout_dt": 0.01,
            "rollout_epsilon": 0.02, "rollout_beta": 1e-4, "rollout_rounds": 4, "seed": 0}
 
 
-def make_run(tmp_path, name="run", shift=0.05, options=None):
-    """A finished run folder: exact reference ``grid`` and an optimistic ``shifted`` solver."""
-    system = make_system("integrator2d", {"mode": "avoid", "u_max": "0.5", "d_max": "1.0"})
+def make_run(tmp_path, name="run", shift=0.05, options=None, mode="avoid"):
+    """A finished run folder: exact reference ``grid`` and a ``shifted`` solver (optimistic
+    for an avoid problem when ``shift > 0``, for a reach problem when ``shift < 0``)."""
+    system = make_system("integrator2d", {"mode": mode, "u_max": "0.5", "d_max": "1.0"})
     ref = exact_vf(system, n=41, times=np.linspace(0, 1, 11))
     shifted = ValueFunction(ref.values + shift, ref.times, ref.grid)
     request = RunSpec.build(system, ("grid",), 41, 11, tmp_path / name,

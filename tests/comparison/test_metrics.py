@@ -3,7 +3,8 @@
 import numpy as np
 import pytest
 
-from reachbench.evaluation.metrics import METRICS, boundary_band, brt_errors, value_errors
+from reachbench.evaluation.metrics import (METRICS, boundary_band, brt_errors, split_names,
+                                           value_errors)
 
 
 def test_value_errors_known_answer():
@@ -45,6 +46,25 @@ def test_brt_errors_known_answer():
     assert out["reference_volume_pct"] == pytest.approx(40.0)
     assert out["approx_volume_pct"] == pytest.approx(50.0)
     assert out["volume_difference_pct"] == pytest.approx(10.0)
+
+
+def test_brt_errors_name_the_sides_by_the_sense():
+    """Issue 26: in a reach problem {V <= 0} is the set that reaches the target, so a node
+    marked in it that truly is not (nodes 4-6 above) is the dangerous false reach."""
+    ref = np.array([-1, -1, -1, -1, 1, 1, 1, 1, 1, 1], float)
+    app = np.array([1, 1, -1, -1, -1, -1, -1, 1, 1, 1], float)
+    reach = brt_errors(ref, app, "reach")
+    assert reach["false_reach_pct"] == pytest.approx(30.0)  # nodes 4, 5, 6
+    assert reach["false_unreach_pct"] == pytest.approx(20.0)  # nodes 0, 1
+    assert not {"false_safe_pct", "false_unsafe_pct"} & set(reach)
+    assert reach["volume_error_pct"] == brt_errors(ref, app, "avoid")["volume_error_pct"]
+    assert split_names("reach") == ("false_reach_pct", "false_unreach_pct",
+                                    "false_reach_ucb95_pct")
+    assert split_names("avoid")[2] == "false_safe_ucb95_pct"
+    assert all(name in METRICS for sense in ("avoid", "reach") for name in split_names(sense))
+    assert "dangerous" in METRICS["false_reach_pct"].help
+    with pytest.raises(ValueError, match="sense 'brat'"):
+        brt_errors(ref, app, "brat")
 
 
 def test_brt_boundary_value_zero_is_inside():
