@@ -12,7 +12,12 @@ import shutil
 import pandas as pd
 import pytest
 
+from conftest import exact_vf
+from reachbench import ValueFunction, make_system
 from reachbench.cli import main
+from reachbench.evaluation.scoring import score_samples
+from reachbench.harness.context import RunContext
+from reachbench.harness.spec import RunSpec
 from test_evaluation import _value, make_run
 
 AVOID = {"false_safe_pct", "false_unsafe_pct", "false_safe_ucb95_pct"}
@@ -94,12 +99,6 @@ def test_an_avoid_run_keeps_its_names(tmp_path, capsys):
 
 
 def test_sampled_scores_bound_the_dangerous_side_of_a_reach_problem(tmp_path):
-    from conftest import exact_vf
-    from reachbench import ValueFunction, make_system
-    from reachbench.evaluation.scoring import score_samples
-    from reachbench.harness.context import RunContext
-    from reachbench.harness.spec import RunSpec
-
     system = make_system("integrator2d", {"mode": "reach"})
     ref = exact_vf(system, n=21, times=(0.0, 1.0))
     app = ValueFunction(ref.values - 0.05, ref.times, ref.grid)  # a larger set: false reach
