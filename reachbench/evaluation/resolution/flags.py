@@ -30,8 +30,9 @@ _RESOLUTION = {
     "mse": ("value_rms", 2), "mae": ("value_mae", 1), "max_error": ("value_max", 1),
     "band_mse": ("near_zero_rms", 2), "band_mae": ("band_mae", 1),
     "band_max_error": ("near_zero_max", 1),
-    **dict.fromkeys(("volume_error_pct", "false_safe_pct", "false_unsafe_pct",
-                     "volume_difference_pct", "iou"), ("volume_uncertainty_pct", 1)),
+    **dict.fromkeys(("volume_error_pct", "false_safe_pct", "false_unsafe_pct", "false_reach_pct",
+                     "false_unreach_pct", "volume_difference_pct", "iou"),
+                    ("volume_uncertainty_pct", 1)),
 }
 
 
