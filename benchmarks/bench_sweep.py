@@ -52,7 +52,7 @@ def sequential(spec_path: Path, n: int, threads: int, sweep_results: Path) -> li
     import dataclasses
 
     from reachbench import pipeline
-    from reachbench.cli import run_command
+    from reachbench.cli.run import run_command
     from reachbench.sweeps import cells
     from reachbench.sweeps.spec import load
 

@@ -34,7 +34,6 @@ numba is imported before the call.
 
 from __future__ import annotations
 
-import dataclasses
 import os
 import shutil
 import sys
@@ -137,32 +136,6 @@ def _checkpoint(model: Any, fd_step: float | None) -> tuple[str, str | None]:
     return ref, ref
 
 
-def _system(system: Any, parameters: dict | None, checkpoint: str):
-    from reachbench.core.systems import AbstractSystem, make_system
-
-    if system is None:
-        from reachbench.harness.runners.neural import run_folder_system
-
-        found = run_folder_system(checkpoint) if not checkpoint.startswith("memory:") else None
-        if found is None:
-            raise UsageError("system=None reads the system from a DeepReach run folder; give "
-                             "system= (a name, FILE.py:CLASS or an AbstractSystem) for this model")
-        name, overrides = found
-        return make_system(name, {**overrides, **(parameters or {})})
-    if isinstance(system, AbstractSystem):
-        if parameters:
-            system = dataclasses.replace(system, **parameters)
-        try:
-            system.validate()
-        except ValueError as exc:
-            raise UsageError(f"system {system.name}: {exc}") from None
-        return system
-    if isinstance(system, str):
-        return make_system(system, parameters)
-    raise UsageError(f"system {system!r}: give a name, a FILE.py:CLASS / MODULE:CLASS spec or "
-                     "an AbstractSystem instance")
-
-
 def verify(model: Any, system: Any = None, reference: str | None = None, *,
            solvers: str | tuple[str, ...] | None = None, grid: int | tuple[int, ...] = 101,
            times: int = 11, out: str | os.PathLike | None = None,
@@ -206,33 +179,24 @@ def verify(model: Any, system: Any = None, reference: str | None = None, *,
         For a bad model, system or option, before anything is written.
     """
     from reachbench import pipeline
-    from reachbench.cli import VERIFY_GRID_DIM
-    from reachbench.harness.runfolder import check_results, default_out
+    from reachbench.harness.request import build_request
     from reachbench.harness.runners import foreign_model
-    from reachbench.harness.solvers import parse_solvers
-    from reachbench.harness.spec import RunSpec
-    from reachbench.harness.store import default_results_dir
     from reachbench.reporting.tables import summary
 
     if "checkpoint" in options:
         raise UsageError("checkpoint=: pass the checkpoint as the model argument")
     checkpoint, ref = _checkpoint(model, fd_step)
     try:
-        system_obj = _system(system, parameters, checkpoint)
-        if solvers is None:
-            solvers = "grid,neural" if system_obj.state_dim <= VERIFY_GRID_DIM else "neural"
-        names = parse_solvers(solvers if isinstance(solvers, str) else ",".join(solvers))
-        if "neural" not in names:
+        names = solvers if solvers is None or isinstance(solvers, str) else ",".join(solvers)
+        request = build_request(
+            system, names, grid, times, parameters=parameters, out=out, results=results,
+            options={**options, "checkpoint": checkpoint, "reference": reference},
+            use_cache=use_cache, overwrite=overwrite, progress=progress,
+            missing="system=None reads the system from a DeepReach run folder; give "
+                    "system= (a name, FILE.py:CLASS or an AbstractSystem) for this model")
+        if "neural" not in request.solvers:
             raise UsageError(f"solvers={solvers!r}: the model is the neural solver's; include "
                              "neural")
-        results_dir = check_results(default_results_dir() if results is None else results)
-        where = default_out(results_dir, system_obj.name) if out is None else out
-        opts = {**{k: v for k, v in options.items() if v is not None}, "checkpoint": checkpoint}
-        if reference is not None:
-            opts["reference"] = reference
-        request = RunSpec.build(system_obj, names, grid, times, where, options=opts,
-                                use_cache=use_cache, results_dir=results_dir,
-                                overwrite=overwrite, progress=progress)
         ctx = pipeline.run(request)
     finally:
         if ref is not None:

@@ -11,7 +11,7 @@
 
 From Python::
 
-    from reachbench.cli import run_command
+    from reachbench.cli.run import run_command
     from reachbench.sweeps import cells, engine, spec
     from reachbench.sweeps.report import write_outputs
 

@@ -49,7 +49,7 @@ class RunCommand:
     """How ``reachbench run`` turns flags into a run: its parser and its RunSpec builder.
 
     ``parser`` raises :class:`UsageError` instead of exiting; ``build(args)`` returns
-    the :class:`RunSpec` of parsed arguments (see :func:`reachbench.cli.run_command`).
+    the :class:`RunSpec` of parsed arguments (see :func:`reachbench.cli.run.run_command`).
     """
 
     parser: Any

@@ -42,6 +42,6 @@ def write_spec(tmp_path):
 
 @pytest.fixture(scope="session")
 def run_command():
-    from reachbench.cli import run_command
+    from reachbench.cli.run import run_command
 
     return run_command()

@@ -1,6 +1,7 @@
 """Commands that work on finished run folders: ``report``, ``compare`` and ``check``.
 
-Each command adds its parser in :func:`add_parsers` and its handler to ``HANDLERS``.
+Each command adds its parser in :func:`add_parsers` and its handler to ``HANDLERS``
+(which :func:`reachbench.cli.main` dispatches to).
 Exit codes: 0 ok, 1 a regression check failed, 2 bad input (one line on stderr,
 nothing written). The baseline format of ``check`` is described in
 :mod:`reachbench.reporting.baseline`.

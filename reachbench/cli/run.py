@@ -1,23 +1,18 @@
-"""The ``reachbench`` command line.
+"""``reachbench run`` and ``reachbench verify``: their flags and how they become a run.
 
-Exit codes: 0 success, 1 a check failed, 2 bad input (one line on stderr), 3 a
-computation diverged. Heavy packages (numba, torch) are imported only by the
-commands that need them, so ``reachbench --help`` answers at once.
+The request itself is built by :func:`reachbench.harness.request.build_request`, the
+path :func:`reachbench.verify` takes too.
 """
 
 from __future__ import annotations
 
 import argparse
-import logging
-import math
 import sys
 from pathlib import Path
 
-from reachbench.core.errors import ReachbenchError, UsageError
+from reachbench.core.errors import UsageError
 
 ACCURACIES = ("low", "medium", "high", "very_high")
-#: More threads than this is a typo, not a machine (torch and numba refuse far less).
-MAX_THREADS = 4096
 PROFILES = ("quick", "paper", "ci", "sweep")
 
 EPILOG_VERIFY = """examples:
@@ -32,14 +27,7 @@ EPILOG_RUN = """examples:
 """
 
 
-class _Parser(argparse.ArgumentParser):
-    """argparse with one-line errors (no usage dump) and exit code 2."""
-
-    def error(self, message: str):  # noqa: D401 - argparse API
-        self.exit(2, f"{self.prog}: error: {message} (see --help)\n")
-
-
-def _add_run(sub, verify: bool = False) -> None:
+def add_run(sub, verify: bool = False) -> None:
     """``run``'s parser; ``verify=True``: ``verify RUN_DIR``'s, with the same options."""
     if verify:
         p = sub.add_parser(
@@ -234,104 +222,6 @@ def _seed(text: str) -> int:
     return value
 
 
-def _add_list(sub) -> None:
-    p = sub.add_parser("list", help="list systems or solvers",
-                       description="List the registered systems (with parameters) or solvers.")
-    p.add_argument("what", choices=("systems", "solvers"))
-
-
-def _add_warmup(sub) -> None:
-    sub.add_parser("warmup", help="compile the numba kernels once (they are cached on disk)",
-                   description="Compile (or load from numba's on-disk cache) the grid kernels.")
-
-
-def build_parser() -> argparse.ArgumentParser:
-    parser = _Parser(
-        prog="reachbench",
-        description="Verify and benchmark Hamilton-Jacobi reachability solvers.",
-        epilog="Run `reachbench COMMAND --help` for each command's options.")
-    parser.add_argument("-v", "--verbose", action="count", default=0, help="more log output")
-    parser.add_argument("-q", "--quiet", action="store_true", help="only errors")
-    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
-    _add_run(sub)
-    _add_run(sub, verify=True)
-    _add_list(sub)
-    _add_warmup(sub)
-    _add_check_system(sub)
-    from reachbench import commands
-    from reachbench.sweeps.command import add_parser as add_sweep
-
-    add_sweep(sub)
-
-    commands.add_parsers(sub)
-    return parser
-
-
-def _configure_logging(verbose: int, quiet: bool) -> None:
-    level = logging.ERROR if quiet else (
-        logging.DEBUG if verbose > 1 else logging.INFO if verbose or sys.stderr.isatty()
-        else logging.WARNING)
-    handler = logging.StreamHandler(sys.stderr)
-    handler.setFormatter(logging.Formatter("%(levelname)s %(name)s: %(message)s"))
-    for name in ("reachbench", "gridsolver", "neural"):
-        logger = logging.getLogger(name)
-        logger.handlers[:] = [handler]
-        logger.setLevel(level)
-        logger.propagate = False
-    # progress lines of long work show off a terminal too (CI logs, nohup), unless --quiet
-    logging.getLogger("reachbench.progress").setLevel(logging.ERROR if quiet else logging.INFO)
-
-
-def _parse_overrides(items: list[str], flag: str) -> dict[str, str]:
-    out = {}
-    for item in items:
-        key, sep, value = item.partition("=")
-        if not sep or not key.strip():
-            raise UsageError(f"{flag} {item!r}: expected NAME=VALUE")
-        out[key.strip()] = value.strip()
-    return out
-
-
-def _parse_grid(text: str) -> tuple[int, ...] | int:
-    try:
-        sizes = tuple(int(s) for s in text.split(","))
-    except ValueError:
-        raise UsageError(f"--grid {text!r}: expected a positive integer or a comma-separated list") from None
-    for s in sizes:
-        if s <= 0:
-            raise UsageError(f"--grid {text!r}: grid sizes must be positive integers")
-    return sizes[0] if len(sizes) == 1 else sizes
-
-
-#: ``reachbench verify`` scores against a grid up to this dimension (101 nodes per axis
-#: fit in memory); beyond it the system's projection or bound is the reference.
-VERIFY_GRID_DIM = 3
-
-
-def _run_folder_system(args, overrides: dict) -> tuple[str, dict]:
-    """The system to build: ``verify`` reads it from the run folder; ``run SYSTEM
-    --checkpoint RUN_DIR`` takes the folder's parameters under the user's ``--set``
-    values (the loader refuses any that contradict the folder, naming both)."""
-    from reachbench.harness.runners.neural import run_folder_system
-
-    checkpoint = getattr(args, "run_dir", None) or args.checkpoint
-    if checkpoint is None:
-        return args.system, overrides
-    found = run_folder_system(checkpoint, args.checkpoint_epoch)
-    if found is None:
-        if getattr(args, "run_dir", None) is not None:
-            raise UsageError(f"reachbench verify {checkpoint}: not a DeepReach run folder (no "
-                             "orig_opt.pickle); for another model use `reachbench run SYSTEM "
-                             "--checkpoint FILE`")
-        return args.system, overrides
-    name, folder = found
-    if getattr(args, "run_dir", None) is not None:
-        args.system, args.checkpoint = name, checkpoint
-    if args.system != name:
-        return args.system, overrides  # the loader names the folder's system in its refusal
-    return name, {**folder, **overrides}
-
-
 def cmd_run(args) -> int:
     from reachbench import pipeline
     from reachbench.reporting.tables import summary
@@ -349,39 +239,19 @@ def request_from_args(args):
     UsageError
         For a bad flag value (nothing is written; the solvers' own checks come later).
     """
-    from reachbench.core.systems import make_system
-    from reachbench.harness.runfolder import check_results, default_out
-    from reachbench.harness.solvers import parse_solvers
-    from reachbench.harness.spec import RunSpec
-    from reachbench.harness.store import default_results_dir
+    from reachbench.harness.request import build_request, parse_grid, parse_overrides
 
-    overrides = _parse_overrides(args.set, "--set")
-    if args.horizon is not None:
-        if not (math.isfinite(args.horizon) and args.horizon > 0):
-            raise UsageError(f"--horizon {args.horizon}: must be a positive number of seconds")
-        overrides["horizon"] = args.horizon
-    name, overrides = _run_folder_system(args, overrides)
-    system = make_system(name, overrides)
-    solvers = parse_solvers(args.solvers or ("grid,neural" if system.state_dim <= VERIFY_GRID_DIM
-                                             else "neural"))
-    if args.threads is not None and not 1 <= args.threads <= MAX_THREADS:
-        raise UsageError(f"--threads {args.threads}: use 1 to {MAX_THREADS}")
-    if args.filter_margin is not None and not hasattr(system, "nominal_control"):
-        raise UsageError(f"--filter-margin {args.filter_margin:g}: {system.name} has no nominal "
-                         "controller, so there is no safety filter to tune; drop the flag")
-    if args.max_steps is not None and args.max_steps < 1:
-        raise UsageError(f"--max-steps {args.max_steps}: must be a positive integer")
-    results = check_results(default_results_dir() if args.results is None else args.results)
-    out = default_out(results, system.name) if args.out is None else args.out
+    run_dir = getattr(args, "run_dir", None)
+    checkpoint = run_dir if run_dir is not None else args.checkpoint
     options = {
         "accuracy": args.accuracy, "dtype": args.dtype, "dissipation": args.dissipation,
         "cfl": args.cfl, "threads": args.threads, "problem": args.problem, "save": args.save,
         "max_steps": args.max_steps,
         "profile": args.profile, "device": args.device, "seed": args.seed, "resume": args.resume,
-        "checkpoint": str(args.checkpoint) if args.checkpoint else None,
+        "checkpoint": str(checkpoint) if checkpoint else None,
         "checkpoint_format": args.checkpoint_format, "projection": args.projection,
         "checkpoint_epoch": args.checkpoint_epoch,
-        "neural_overrides": _parse_overrides(args.neural_set, "--neural-set"),
+        "neural_overrides": parse_overrides(args.neural_set, "--neural-set"),
         **{f"deepreach_{k}": getattr(args, f"deepreach_{k}")
            for k in ("angle_alpha", "value_scale", "value_offset", "tmin", "tmax", "form")},
         "rollout_samples": args.rollout_samples, "rollout_dt": args.rollout_dt,
@@ -398,16 +268,18 @@ def request_from_args(args):
         "mass_samples": args.mass_samples,
         "rollout_scheduler": args.rollout_scheduler, "rollout_workers": args.rollout_workers,
     }
-    # a flag left out takes RunSpec's default (DEFAULT_OPTIONS, the one place they live)
-    options = {k: v for k, v in options.items() if v is not None}
-    request = RunSpec.build(system, solvers, _parse_grid(args.grid), args.times, out,
-                               options=options, use_cache=not args.no_cache,
-                               results_dir=results, overwrite=args.overwrite,
-                               progress=sys.stderr.isatty() and not getattr(args, "quiet", False))
-    return request
+    missing = (f"reachbench verify {run_dir}: not a DeepReach run folder (no orig_opt.pickle); "
+               "for another model use `reachbench run SYSTEM --checkpoint FILE`")
+    parameters = parse_overrides(args.set, "--set")
+    return build_request(None if run_dir is not None else args.system, args.solvers,
+                         parse_grid(args.grid), args.times, parameters=parameters,
+                         horizon=args.horizon, out=args.out, results=args.results,
+                         options=options, use_cache=not args.no_cache,
+                         overwrite=args.overwrite, missing=missing,
+                         progress=sys.stderr.isatty() and not getattr(args, "quiet", False))
 
 
-class _RaisingParser(_Parser):
+class _RaisingParser(argparse.ArgumentParser):
     """argparse whose errors are :class:`UsageError` (for callers other than the shell)."""
 
     def error(self, message: str):  # noqa: D401 - argparse API
@@ -424,133 +296,5 @@ def run_command():
 
     root = _RaisingParser(prog="reachbench")
     sub = root.add_subparsers(dest="command", parser_class=_RaisingParser)
-    _add_run(sub)
+    add_run(sub)
     return RunCommand(sub.choices["run"], request_from_args)
-
-
-def cmd_sweep(args) -> int:
-    from reachbench.sweeps.command import cmd_sweep as sweep
-
-    return sweep(args, run_command())
-
-
-def cmd_list(args) -> int:
-    from reachbench.harness.solvers import SOLVERS
-    from reachbench.core.systems import SYSTEMS
-
-    if args.what == "solvers":
-        for s in SOLVERS.values():
-            reason = s.unavailable()  # finds optional packages without importing them
-            print(f"{s.name:8s} {s.description}" + (f" [unavailable: {reason}]" if reason else ""))
-        return 0
-    for name, cls in SYSTEMS.items():
-        print(describe_system(name, cls))
-    from reachbench.core.systems.external import entry_points
-
-    # installed packages' systems: listed from their metadata, never imported here
-    for name, ep in sorted(entry_points().items()):
-        dist = getattr(ep.dist, "name", None) or "an installed package"
-        shadow = " (shadowed by the built-in of that name)" if name in SYSTEMS else ""
-        print(f"{name}: from {dist}, entry point {ep.value}{shadow}\n"
-              f"  (its axes and parameters: reachbench check-system {name})")
-    return 0
-
-
-def describe_system(name: str, cls) -> str:
-    """The ``list systems`` entry of a system class: description, axes, parameters."""
-    from reachbench.core.systems import parameter_table
-
-    lines = [f"{name}: {cls.description}",
-             f"  axes: {', '.join(cls.axis_names)}"
-             + (f" (periodic: {', '.join(cls.axis_names[i] for i in cls.periodic_axes)})"
-                if cls.periodic_axes else "")]
-    for pname, default, help_ in parameter_table(cls):
-        lines.append(f"    {pname:10s} = {default!r:8}  {help_}")
-    return "\n".join(lines)
-
-
-def _add_check_system(sub) -> None:
-    p = sub.add_parser(
-        "check-system", help="run the contract checks of every built-in system on a system",
-        description="Check a system (a built-in name, FILE.py:CLASS, MODULE:CLASS or an "
-                    "entry point) against the contract every built-in system passes: "
-                    "numpy/torch parity, the Hamiltonian against brute force over the input "
-                    "boxes, the optimal inputs, the dissipation bounds, the shapes of target "
-                    "and obstacle, the domain and periodic axes. Exit status: 0 all pass, "
-                    "1 a check failed (one line each), 2 bad input.")
-    p.add_argument("system", metavar="SPEC", help="e.g. my_system.py:MySystem")
-    p.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
-                   help="check with a parameter overridden (repeatable)")
-
-
-def cmd_check_system(args) -> int:
-    from reachbench.core.systems import make_system
-    from reachbench.core.systems.contract import CHECKS, run_checks
-
-    system = make_system(args.system, _parse_overrides(args.set, "--set"))
-    print(describe_system(args.system, type(system)))
-    failures = run_checks(system)
-    for check, line in failures:
-        print(f"FAIL {check}: {line}")
-    failed = {c for c, _ in failures}
-    print(f"{len(CHECKS) - len(failed)} of {len(CHECKS)} checks passed"
-          + (f"; failed: {', '.join(sorted(failed))} (fix the system before trusting a run "
-             "of it)" if failed else ""))
-    return 1 if failures else 0
-
-
-def cmd_warmup(args) -> int:
-    from reachbench.harness.solvers import SOLVERS
-
-    for info in SOLVERS.values():
-        runner = info.load()
-        if hasattr(runner, "warmup"):  # solvers with ahead-of-time compiled code
-            print(runner.warmup())
-    return 0
-
-
-def disk_error(exc: OSError) -> str | None:
-    """The one line for an OSError of a disk that refuses writes (``None``: another error).
-
-    Whatever the run had staged is already gone when this is printed
-    (:func:`reachbench.harness.run.execute` discards it); the line says so.
-    """
-    import errno
-
-    if exc.errno == errno.ENAMETOOLONG:  # a path given on the command line, before any work
-        name = str(exc.filename or "")
-        shown = name if len(name) <= 60 else f"{name[:40]}...{name[-12:]} ({len(name)} chars)"
-        return f"{shown}: file name too long; choose a shorter path"
-    if exc.errno not in (errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EACCES, errno.EPERM):
-        return None
-    where = f" {exc.filename}" if exc.filename else ""
-    return (f"cannot write{where} ({exc.strerror}); nothing was published: free space, or "
-            "choose another --out or --results")
-
-
-def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
-    args = parser.parse_args(argv)
-    _configure_logging(args.verbose, args.quiet)
-    from reachbench import commands
-
-    handlers = {"run": cmd_run, "verify": cmd_run, "list": cmd_list, "warmup": cmd_warmup, "sweep": cmd_sweep,
-                "check-system": cmd_check_system, **commands.HANDLERS}
-    try:
-        return handlers[args.command](args)
-    except ReachbenchError as exc:
-        print(f"reachbench: error: {exc}", file=sys.stderr)
-        return exc.exit_code
-    except OSError as exc:  # a disk that fills or turns read-only mid-run: one line, exit 2
-        line = disk_error(exc)
-        if line is None:
-            raise
-        print(f"reachbench: error: {line}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print("reachbench: interrupted", file=sys.stderr)
-        return 130
-
-
-if __name__ == "__main__":  # pragma: no cover
-    sys.exit(main())

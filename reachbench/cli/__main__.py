@@ -1,0 +1,7 @@
+"""``python -m reachbench.cli``: the ``reachbench`` command."""
+
+import sys
+
+from reachbench.cli import main
+
+sys.exit(main())

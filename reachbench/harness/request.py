@@ -1,0 +1,175 @@
+"""From what a user asked for to a checked :class:`~reachbench.harness.spec.RunSpec`.
+
+One path for both doors: ``reachbench run`` / ``reachbench verify`` (after parsing their
+flags) and :func:`reachbench.verify` call :func:`build_request`. It resolves the
+system (a name, a spec, an instance, or the one a DeepReach run folder names), the
+solvers' default, the results and run folders, and hands the rest to
+:meth:`RunSpec.build`, which checks every option.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+from reachbench.core.errors import UsageError
+
+#: ``reachbench verify`` scores against a grid up to this dimension (101 nodes per axis
+#: fit in memory); beyond it the system's projection or bound is the reference.
+VERIFY_GRID_DIM = 3
+#: More threads than this is a typo, not a machine (torch and numba refuse far less).
+MAX_THREADS = 4096
+
+
+def parse_overrides(items: list[str], flag: str) -> dict[str, str]:
+    """``NAME=VALUE`` strings (``--set``, ``--neural-set``) as a dict.
+
+    Raises
+    ------
+    UsageError
+        For an item without ``=`` or without a name.
+    """
+    out = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or not key.strip():
+            raise UsageError(f"{flag} {item!r}: expected NAME=VALUE")
+        out[key.strip()] = value.strip()
+    return out
+
+
+def parse_grid(text: str) -> tuple[int, ...] | int:
+    """``--grid``'s text: one size for every axis or one per axis.
+
+    Raises
+    ------
+    UsageError
+        For anything but positive integers separated by commas.
+    """
+    try:
+        sizes = tuple(int(s) for s in text.split(","))
+    except ValueError:
+        raise UsageError(f"--grid {text!r}: expected a positive integer or a comma-separated list") from None
+    for s in sizes:
+        if s <= 0:
+            raise UsageError(f"--grid {text!r}: grid sizes must be positive integers")
+    return sizes[0] if len(sizes) == 1 else sizes
+
+
+def resolve_system(system: Any, parameters: Mapping[str, Any] | None = None,
+                   checkpoint: str | None = None, epoch: int | None = None,
+                   missing: str | None = None):
+    """The system of a run.
+
+    Parameters
+    ----------
+    system : str, AbstractSystem or None
+        A name or ``FILE.py:CLASS`` / ``MODULE:CLASS`` spec, an instance, or ``None``:
+        the system the DeepReach run folder ``checkpoint`` names.
+    parameters : mapping, optional
+        ``--set`` values. With a run folder of the same system they go over the
+        folder's own (the loader refuses any that contradict it, naming both).
+    checkpoint, epoch
+        ``--checkpoint`` and ``--checkpoint-epoch``.
+    missing : str, optional
+        The refusal when ``system`` is ``None`` and ``checkpoint`` is no run folder.
+
+    Raises
+    ------
+    UsageError
+        For an unknown system, a bad parameter, or ``system=None`` without a run folder.
+    """
+    from reachbench.core.systems import AbstractSystem, make_system
+    from reachbench.harness.runners import foreign_model
+
+    overrides = dict(parameters or {})
+    if isinstance(system, AbstractSystem):
+        if overrides:
+            system = dataclasses.replace(system, **overrides)
+        try:
+            system.validate()
+        except ValueError as exc:
+            raise UsageError(f"system {system.name}: {exc}") from None
+        return system
+    if system is not None and not isinstance(system, str):
+        raise UsageError(f"system {system!r}: give a name, a FILE.py:CLASS / MODULE:CLASS spec or "
+                         "an AbstractSystem instance")
+    found = None
+    if checkpoint is not None and not foreign_model.is_memory(str(checkpoint)):
+        from reachbench.harness.runners.neural import run_folder_system
+
+        found = run_folder_system(checkpoint, epoch)
+    if system is None:
+        if found is None:
+            raise UsageError(missing or f"{checkpoint}: not a DeepReach run folder")
+        system = found[0]
+    if found is not None and found[0] == system:
+        overrides = {**found[1], **overrides}
+    # another system than the folder's: the loader names the folder's system in its refusal
+    return make_system(system, overrides)
+
+
+def build_request(system: Any, solvers: str | None = None, grid: int | tuple[int, ...] = 101,
+                  times: int = 11, *, parameters: Mapping[str, Any] | None = None,
+                  horizon: float | None = None, out: str | Path | None = None,
+                  results: str | Path | None = None, options: Mapping[str, Any] | None = None,
+                  use_cache: bool = True, overwrite: bool = False, progress: bool = False,
+                  missing: str | None = None):
+    """The checked :class:`~reachbench.harness.spec.RunSpec` of one run.
+
+    Parameters
+    ----------
+    system
+        See :func:`resolve_system` (``None``: the run folder ``options["checkpoint"]``'s).
+    solvers : str, optional
+        Comma-separated; default ``grid,neural`` up to :data:`VERIFY_GRID_DIM`
+        dimensions, else ``neural``.
+    grid, times
+        Nodes per axis (one size or one per axis) and the number of saved times.
+    parameters, horizon
+        ``--set`` values and ``--horizon``.
+    out, results
+        The run folder (default: a new one under ``RESULTS/runs``) and the results folder.
+    options : mapping, optional
+        The run options by name; ``None`` values take the defaults.
+    use_cache, overwrite, progress
+        Not ``--no-cache``, ``--overwrite``, progress bars.
+    missing : str, optional
+        The refusal of ``system=None`` without a run folder.
+
+    Raises
+    ------
+    UsageError
+        For a bad value, before anything is written.
+    """
+    from reachbench.harness.runfolder import check_results, default_out
+    from reachbench.harness.solvers import parse_solvers
+    from reachbench.harness.spec import RunSpec
+    from reachbench.harness.store import default_results_dir
+
+    options = {k: v for k, v in (options or {}).items() if v is not None}
+    overrides = dict(parameters or {})
+    if horizon is not None:
+        if not (math.isfinite(horizon) and horizon > 0):
+            raise UsageError(f"--horizon {horizon}: must be a positive number of seconds")
+        overrides["horizon"] = horizon
+    system = resolve_system(system, overrides, options.get("checkpoint"),
+                            options.get("checkpoint_epoch"), missing)
+    names = parse_solvers(solvers or ("grid,neural" if system.state_dim <= VERIFY_GRID_DIM
+                                      else "neural"))
+    threads, margin, max_steps = (options.get(k) for k in ("threads", "filter_margin", "max_steps"))
+    if threads is not None and not 1 <= threads <= MAX_THREADS:
+        raise UsageError(f"--threads {threads}: use 1 to {MAX_THREADS}")
+    if margin is not None and not hasattr(system, "nominal_control"):
+        raise UsageError(f"--filter-margin {margin:g}: {system.name} has no nominal "
+                         "controller, so there is no safety filter to tune; drop the flag")
+    if max_steps is not None and max_steps < 1:
+        raise UsageError(f"--max-steps {max_steps}: must be a positive integer")
+    results = check_results(default_results_dir() if results is None else results)
+    where = default_out(results, system.name) if out is None else out
+    return RunSpec.build(system, names, grid, times, where, options=options,
+                         use_cache=use_cache, results_dir=results, overwrite=overwrite,
+                         progress=progress)
