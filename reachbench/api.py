@@ -137,8 +137,8 @@ def _checkpoint(model: Any, fd_step: float | None) -> tuple[str, str | None]:
 
 
 def verify(model: Any, system: Any = None, reference: str | None = None, *,
-           solvers: str | tuple[str, ...] | None = None, grid: int | tuple[int, ...] = 101,
-           times: int = 11, out: str | os.PathLike | None = None,
+           solvers: str | tuple[str, ...] | None = None, grid: int | tuple[int, ...] | None = None,
+           times: int | None = None, out: str | os.PathLike | None = None,
            results: str | os.PathLike | None = None, parameters: dict[str, Any] | None = None,
            use_cache: bool = True, overwrite: bool = False, fd_step: float | None = None,
            progress: bool = False, **options: Any) -> Verification:

@@ -292,11 +292,6 @@ def validate_options(request) -> None:
 
     settings = EvaluationSettings.from_options(request.options)
     check_options(request.options, request.system)  # --scheduler / --rollout-workers
-    system = request.system
-    margin = request.options.get("filter_margin")
-    if margin is not None and margin != 0.1 and not hasattr(system, "nominal_control"):
-        raise UsageError(f"--filter-margin {margin!r}: {system.name} has no nominal "
-                         "controller, so there is no safety filter to tune; drop the flag")
     request.evaluation_times()  # times outside [0, T]
     if settings.rollouts and rollouts_supported(request.system, request.options) is None:
         settings.check_horizon(float(request.times[-1]))

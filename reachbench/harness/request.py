@@ -10,19 +10,12 @@ solvers' default, the results and run folders, and hands the rest to
 from __future__ import annotations
 
 import dataclasses
-import math
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
 from reachbench.core.errors import UsageError
-
-#: ``reachbench verify`` scores against a grid up to this dimension (101 nodes per axis
-#: fit in memory); beyond it the system's projection or bound is the reference.
-VERIFY_GRID_DIM = 3
-#: More threads than this is a typo, not a machine (torch and numba refuse far less).
-MAX_THREADS = 4096
-
+from reachbench.harness.options import VERIFY_GRID_DIM, check_field, check_options
 
 def parse_overrides(items: list[str], flag: str) -> dict[str, str]:
     """``NAME=VALUE`` strings (``--set``, ``--neural-set``) as a dict.
@@ -39,24 +32,6 @@ def parse_overrides(items: list[str], flag: str) -> dict[str, str]:
             raise UsageError(f"{flag} {item!r}: expected NAME=VALUE")
         out[key.strip()] = value.strip()
     return out
-
-
-def parse_grid(text: str) -> tuple[int, ...] | int:
-    """``--grid``'s text: one size for every axis or one per axis.
-
-    Raises
-    ------
-    UsageError
-        For anything but positive integers separated by commas.
-    """
-    try:
-        sizes = tuple(int(s) for s in text.split(","))
-    except ValueError:
-        raise UsageError(f"--grid {text!r}: expected a positive integer or a comma-separated list") from None
-    for s in sizes:
-        if s <= 0:
-            raise UsageError(f"--grid {text!r}: grid sizes must be positive integers")
-    return sizes[0] if len(sizes) == 1 else sizes
 
 
 def resolve_system(system: Any, parameters: Mapping[str, Any] | None = None,
@@ -112,8 +87,8 @@ def resolve_system(system: Any, parameters: Mapping[str, Any] | None = None,
     return make_system(system, overrides)
 
 
-def build_request(system: Any, solvers: str | None = None, grid: int | tuple[int, ...] = 101,
-                  times: int = 11, *, parameters: Mapping[str, Any] | None = None,
+def build_request(system: Any, solvers: str | None = None,
+                  grid: int | tuple[int, ...] | str | None = None, times: int | None = None, *, parameters: Mapping[str, Any] | None = None,
                   horizon: float | None = None, out: str | Path | None = None,
                   results: str | Path | None = None, options: Mapping[str, Any] | None = None,
                   use_cache: bool = True, overwrite: bool = False, progress: bool = False,
@@ -128,7 +103,8 @@ def build_request(system: Any, solvers: str | None = None, grid: int | tuple[int
         Comma-separated; default ``grid,neural`` up to :data:`VERIFY_GRID_DIM`
         dimensions, else ``neural``.
     grid, times
-        Nodes per axis (one size or one per axis) and the number of saved times.
+        Nodes per axis (one size or one per axis, or ``--grid``'s text) and the number
+        of saved times (``None``: the defaults of :mod:`reachbench.harness.options`).
     parameters, horizon
         ``--set`` values and ``--horizon``.
     out, results
@@ -150,24 +126,16 @@ def build_request(system: Any, solvers: str | None = None, grid: int | tuple[int
     from reachbench.harness.spec import RunSpec
     from reachbench.harness.store import default_results_dir
 
-    options = {k: v for k, v in (options or {}).items() if v is not None}
+    options = check_options(options or {})  # typed before the system is read (the epoch)
     overrides = dict(parameters or {})
+    horizon = check_field("horizon", horizon)
     if horizon is not None:
-        if not (math.isfinite(horizon) and horizon > 0):
-            raise UsageError(f"--horizon {horizon}: must be a positive number of seconds")
         overrides["horizon"] = horizon
+    solvers = check_field("solvers", solvers) if solvers is not None else None
     system = resolve_system(system, overrides, options.get("checkpoint"),
                             options.get("checkpoint_epoch"), missing)
     names = parse_solvers(solvers or ("grid,neural" if system.state_dim <= VERIFY_GRID_DIM
                                       else "neural"))
-    threads, margin, max_steps = (options.get(k) for k in ("threads", "filter_margin", "max_steps"))
-    if threads is not None and not 1 <= threads <= MAX_THREADS:
-        raise UsageError(f"--threads {threads}: use 1 to {MAX_THREADS}")
-    if margin is not None and not hasattr(system, "nominal_control"):
-        raise UsageError(f"--filter-margin {margin:g}: {system.name} has no nominal "
-                         "controller, so there is no safety filter to tune; drop the flag")
-    if max_steps is not None and max_steps < 1:
-        raise UsageError(f"--max-steps {max_steps}: must be a positive integer")
     results = check_results(default_results_dir() if results is None else results)
     where = default_out(results, system.name) if out is None else out
     return RunSpec.build(system, names, grid, times, where, options=options,

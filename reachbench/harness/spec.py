@@ -10,8 +10,9 @@ notebook::
                          options={"profile": "ci"})
 
 ``options`` hold every solver and evaluation setting by its long flag name
-(``--rollout-dt`` is ``rollout_dt``); :data:`DEFAULT_OPTIONS` is the one place their
-defaults live, and an unknown key is refused.
+(``--rollout-dt`` is ``rollout_dt``): their types, defaults and checks are the table of
+:mod:`reachbench.harness.options`, which :meth:`RunSpec.build` applies (an unknown key
+or a bad value is refused as the command line refuses it).
 """
 
 from __future__ import annotations
@@ -19,7 +20,6 @@ from __future__ import annotations
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from types import MappingProxyType
 from typing import Any
 
 import numpy as np
@@ -28,47 +28,9 @@ from reachbench.core.errors import UsageError
 from reachbench.core.grid import Grid
 from reachbench.core.systems import AbstractSystem
 from reachbench.harness import reference_plan as references
+from reachbench.harness.options import DEFAULT_OPTIONS, check_field, check_options
 from reachbench.harness.runfolder import check_out, check_results
 
-#: Every run option and its default (``None``: decided by the solver, the system or
-#: the profile, as the CLI's help says).
-DEFAULT_OPTIONS: Mapping[str, Any] = MappingProxyType({
-    # grid solver
-    "accuracy": "very_high", "dtype": "float64", "dissipation": "global", "cfl": 0.75,
-    "threads": None, "problem": None, "save": "all", "max_steps": None,
-    # neural solver
-    "profile": "quick", "device": "cpu", "seed": 0, "resume": False, "checkpoint": None,
-    # checkpoint_format None: told from the file (a DeepReach run folder is deepreach)
-    "checkpoint_format": None, "checkpoint_epoch": None, "projection": "auto",
-    "neural_overrides": {},
-    "deepreach_angle_alpha": None, "deepreach_value_scale": None,
-    "deepreach_value_offset": None, "deepreach_tmin": None, "deepreach_tmax": None,
-    "deepreach_form": None,
-    # evaluation
-    "rollout_samples": None, "rollout_dt": None, "rollout_sampling": None,
-    "rollout_disturbance": None, "rollout_epsilon": None, "rollout_beta": None,
-    "rollout_rounds": None, "rollout_seed": None, "rollout_record": None,
-    "band_width": None, "eval_times": None, "eval_samples": None, "delta_method": None,
-    # a rollout's disturbance field covers this many times the domain's width, so that
-    # trajectories leaving the domain stay verified (reachbench.harness.runners.grid)
-    "rollout_box": 2.0,
-    # the rollouts split over dask workers (reachbench.evaluation.distributed): an existing
-    # scheduler's address, or local worker processes; neither: in the run's own process
-    "rollout_scheduler": None, "rollout_workers": None,
-    # the least-restrictive safety filter of systems with a nominal controller
-    # (reachbench.evaluation.safety_filter): override the nominal input once V > -margin
-    "filter_margin": 0.1,
-    # a paper's verification protocol and its inputs (reachbench.evaluation.settings.PRESETS)
-    "verification": None, "outliers": None, "volume_samples": None, "mass_samples": None,
-    # the reference (reachbench.harness.references)
-    "reference": None, "reference_grid": None, "reference_check": "auto",
-    # score a solver with non-finite values on its finite part (reachbench.evaluation.finite)
-    "score_finite_part": False,
-    # a training's steps x points limit (reachbench.harness.runners.training_size)
-    "max_point_steps": None,
-})
-DEFAULT_GRID = 101
-DEFAULT_TIMES = 11
 #: Saved times of a run: each holds a full copy of every value function.
 MIN_TIMES, MAX_TIMES = 2, 10_000
 
@@ -125,22 +87,23 @@ class RunSpec:
         return tuple(sorted(out))
 
     @classmethod
-    def build(cls, system: AbstractSystem, solvers, grid_shape, n_times: int, out,
+    def build(cls, system: AbstractSystem, solvers, grid_shape, n_times: int | None, out,
               **kwargs) -> "RunSpec":
-        """Validate the grid, the saved times and the folders, then build the request.
+        """Validate the grid, the saved times, every option and the folders, then build
+        the request (``grid_shape`` or ``n_times`` ``None``: the default).
 
         Raises
         ------
         UsageError
-            Naming the option (``--grid``, ``--times``, ``--out``, ``--results``) and the fix.
+            Naming the option (``--grid``, ``--times``, ``--out``, ``--results``, any
+            run option) and the fix.
         """
+        grid_shape, n_times = check_field("grid", grid_shape), check_field("times", n_times)
         if not MIN_TIMES <= n_times <= MAX_TIMES:
             raise UsageError(f"--times {n_times}: save between {MIN_TIMES} (0 and the horizon) and "
                              f"{MAX_TIMES} times; the solvers step between saved times on their own")
-        unknown = sorted(set(kwargs.get("options") or {}) - set(DEFAULT_OPTIONS))
-        if unknown:
-            raise UsageError(f"unknown run option {unknown[0]!r}; valid: {', '.join(DEFAULT_OPTIONS)}")
-        kwargs["options"] = {**DEFAULT_OPTIONS, **(kwargs.get("options") or {})}
+        kwargs["options"] = {**DEFAULT_OPTIONS,
+                             **check_options(kwargs.get("options") or {}, system, text=False)}
         results = check_results(kwargs.pop("results_dir", Path("results")))
         out = check_out(out, results, bool(kwargs.get("overwrite", False)))
         grid = Grid.for_system(system, grid_shape)
@@ -149,6 +112,3 @@ class RunSpec:
         return cls(system=system, solvers=tuple(solvers), grid=grid, times=times, out=out,
                    results_dir=results, reference_plan=plan, **kwargs)
 
-
-#: Saved times of a run: each holds a full copy of every value function.
-MIN_TIMES, MAX_TIMES = 2, 10_000
