@@ -136,6 +136,19 @@ def _checkpoint(model: Any, fd_step: float | None) -> tuple[str, str | None]:
     return ref, ref
 
 
+def _call(model: Any, system: Any, kwargs: dict[str, Any]) -> str:
+    """``reachbench.verify(...)`` as it was called (what the manifest records as the command)."""
+    def shown(value):
+        if isinstance(value, (str, os.PathLike)):
+            return repr(os.fspath(value))
+        return repr(value) if isinstance(value, (int, float, tuple, list, dict, type(None))) \
+            else f"<{type(value).__name__}>"
+
+    args = [shown(model), shown(system)]
+    args += [f"{k}={shown(v)}" for k, v in kwargs.items() if v is not None]
+    return f"reachbench.verify({', '.join(args)})"
+
+
 def verify(model: Any, system: Any = None, reference: str | None = None, *,
            solvers: str | tuple[str, ...] | None = None, grid: int | tuple[int, ...] | None = None,
            times: int | None = None, out: str | os.PathLike | None = None,
@@ -192,6 +205,11 @@ def verify(model: Any, system: Any = None, reference: str | None = None, *,
             system, names, grid, times, parameters=parameters, out=out, results=results,
             options={**options, "checkpoint": checkpoint, "reference": reference},
             use_cache=use_cache, overwrite=overwrite, progress=progress,
+            command=_call(model, system, {
+                "reference": reference, "solvers": solvers, "grid": grid, "times": times,
+                "out": out, "results": results, "parameters": parameters,
+                "use_cache": use_cache if not use_cache else None,
+                "overwrite": overwrite or None, "fd_step": fd_step, **options}),
             missing="system=None reads the system from a DeepReach run folder; give "
                     "system= (a name, FILE.py:CLASS or an AbstractSystem) for this model")
         if "neural" not in request.solvers:

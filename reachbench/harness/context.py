@@ -69,6 +69,8 @@ class RunContext:
         self.models: dict[str, Any] = {}
         self.notes: list[str] = []
         self.manifest: dict[str, Any] = base_manifest()
+        if request.command is not None:  # a call of reachbench.verify, not this argv
+            self.manifest["command"] = request.command
         self.store = ResultStore(request.results_dir / "cache")
         #: Where the run folder ends up (set when it is published).
         self.out: Path = request.out

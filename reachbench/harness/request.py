@@ -92,7 +92,7 @@ def build_request(system: Any, solvers: str | None = None,
                   horizon: float | None = None, out: str | Path | None = None,
                   results: str | Path | None = None, options: Mapping[str, Any] | None = None,
                   use_cache: bool = True, overwrite: bool = False, progress: bool = False,
-                  missing: str | None = None):
+                  missing: str | None = None, command: str | None = None):
     """The checked :class:`~reachbench.harness.spec.RunSpec` of one run.
 
     Parameters
@@ -115,6 +115,8 @@ def build_request(system: Any, solvers: str | None = None,
         Not ``--no-cache``, ``--overwrite``, progress bars.
     missing : str, optional
         The refusal of ``system=None`` without a run folder.
+    command : str, optional
+        What the manifest records as the command (default: this process's argv).
 
     Raises
     ------
@@ -140,4 +142,4 @@ def build_request(system: Any, solvers: str | None = None,
     where = default_out(results, system.name) if out is None else out
     return RunSpec.build(system, names, grid, times, where, options=options,
                          use_cache=use_cache, results_dir=results, overwrite=overwrite,
-                         progress=progress)
+                         progress=progress, command=command)

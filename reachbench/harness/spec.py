@@ -53,6 +53,8 @@ class RunSpec:
 
     #: Which reference the run scores against (:mod:`reachbench.harness.references`).
     reference_plan: Any = None
+    #: What the manifest records as the run's command (``None``: this process's argv).
+    command: str | None = None
 
     @property
     def reference(self) -> str | None:

@@ -174,3 +174,95 @@ def test_the_readme_example_runs(tmp_path, monkeypatch):
     assert (tmp_path / "runs" / "integrator1d-closed-form" / "report.html").is_file()
     mse = result.metrics.query("solver == 'neural' and metric == 'mse'").value
     assert len(mse) and (mse < 1e-3).all()  # the closed form against the grid's solution
+
+
+#: Rows that differ between two runs of one model: wall-clock times and cache hits.
+def _comparable(frame):
+    keep = ~(frame.metric.str.contains("time") | (frame.unit == "s")
+             | frame.metric.isin(["cache_hit"]))
+    keys = frame[keep].drop(columns=["value", "run"], errors="ignore").reset_index(drop=True)
+    return keys, frame[keep].value.to_numpy()
+
+
+def test_the_api_and_the_cli_give_identical_metrics_on_one_checkpoint(setup):
+    """One native checkpoint through both doors: every metric but the timings is equal."""
+    result = reachbench.verify(setup["tmp"] / "model" / "model.pt", "integrator2d",
+                               out=setup["tmp"] / "same", results=setup["results"], **SIZE)
+    (cli_keys, cli_values), (api_keys, api_values) = (_comparable(setup["cli"]),
+                                                      _comparable(result.metrics))
+    assert len(cli_keys) > 20
+    pd.testing.assert_frame_equal(api_keys, cli_keys)
+    np.testing.assert_array_equal(api_values, cli_values)
+
+
+def test_an_api_run_records_the_call_not_the_script_s_argv(setup):
+    result = reachbench.verify(AsModule(setup["model"]), "integrator2d",
+                               out=setup["tmp"] / "recorded", results=setup["results"], **SIZE)
+    command = result.manifest["command"]
+    assert command.startswith("reachbench.verify(<AsModule>, 'integrator2d', grid=21, times=3, ")
+    assert "rollout_samples=60" in command and not command.startswith("reachbench ")
+    assert f"Command: `{command}`" in (result.folder / "report.md").read_text()
+
+
+class _Built(Exception):
+    """Raised by a stand-in pipeline with the request it was given."""
+
+
+@pytest.fixture
+def built(monkeypatch, tmp_path):
+    """``reachbench.verify(...)``'s request, without running it."""
+    from reachbench import pipeline
+
+    def run(request):
+        raise _Built(request)
+
+    monkeypatch.setattr(pipeline, "run", run)
+
+    def build(system, **kwargs):
+        with pytest.raises(_Built) as caught:
+            reachbench.verify(lambda t, x: x[:, 0], system, out=tmp_path / "o",
+                              results=tmp_path / "r", **kwargs)
+        return caught.value.args[0]
+
+    return build
+
+
+def test_api_keywords_are_read_as_the_command_line_reads_its_flags(built):
+    assert built("integrator2d", grid="55").grid.shape == (55, 55)  # not a 5 x 5 grid
+    assert built("integrator1d", grid="41").grid.shape == (41,)  # not --grid 4,1
+    assert built("integrator2d", grid=(21, 31)).grid.shape == (21, 31)
+    request = built("integrator1d", rollout_samples="7", cfl=1, times="3")
+    assert request.options["rollout_samples"] == 7 and request.options["cfl"] == 1.0
+    assert len(request.times) == 3
+
+
+BAD_VALUES = [  # keyword, value, the flag and its text on the command line
+    ("rollout_samples", 2.5, "--rollout-samples", "2.5"),
+    ("rollout_samples", "many", "--rollout-samples", "many"),
+    ("cfl", "fast", "--cfl", "fast"),
+    ("grid", "abc", "--grid", "abc"),
+    ("grid", 0, "--grid", "0"),
+    ("times", 1, "--times", "1"),
+    ("threads", 0, "--threads", "0"),
+    ("accuracy", "extreme", "--accuracy", "extreme"),
+    ("seed", -1, "--seed", "-1"),
+    ("rollout_epsilon", True, "--rollout-epsilon", "True"),
+]
+
+
+@pytest.mark.parametrize("keyword,value,flag,text", BAD_VALUES)
+def test_the_api_and_the_cli_refuse_a_bad_value_with_the_same_message(tmp_path, capsys, keyword,
+                                                                         value, flag, text):
+    out = tmp_path / "never"
+    with pytest.raises(UsageError) as refused:
+        reachbench.verify(lambda t, x: x[:, 0], "integrator2d", out=out,
+                          results=tmp_path / "r", **{keyword: value})
+    try:
+        code = main(["run", "integrator2d", "--solvers", "grid", flag, text, "--out", str(out),
+                     "--results", str(tmp_path / "r")])
+    except SystemExit as exc:  # argparse's own refusals
+        code = exc.code
+    err = capsys.readouterr().err
+    assert code == 2 and err.count("\n") == 1
+    assert str(refused.value) in err, (str(refused.value), err)
+    assert not out.exists()
