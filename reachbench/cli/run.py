@@ -145,6 +145,9 @@ def request_from_args(args):
         options[name] = options[name] or None
     missing = (f"reachbench verify {run_dir}: not a DeepReach run folder (no orig_opt.pickle); "
                "for another model use `reachbench run SYSTEM --checkpoint FILE`")
+    if run_dir is not None and not run_dir.exists():
+        missing = (f"reachbench verify {run_dir}: does not exist; give a DeepReach run folder "
+                   "(with orig_opt.pickle) or a .pth in its training/checkpoints")
     solvers = args.solvers if args.solvers is not None or run_dir is not None else next(
         o.default for o in OPTIONS if o.name == "solvers" and "run" in o.commands)
     return build_request(None if run_dir is not None else args.system, solvers, args.grid,

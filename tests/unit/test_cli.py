@@ -119,3 +119,12 @@ def test_a_diverged_solve_exits_3_and_writes_nothing(tmp_path, capsys, monkeypat
                          "--out", str(tmp_path / "run"), "--results", str(tmp_path / "r")], capsys)
     assert code == 3 and err.count("\n") == 1 and "non-finite" in err
     assert not (tmp_path / "run").exists()
+
+
+def test_verify_of_a_path_that_does_not_exist_says_so(tmp_path, capsys):
+    missing = tmp_path / "no-such-run"
+    code, _, err = _run(["verify", str(missing), "--out", str(tmp_path / "o"),
+                         "--results", str(tmp_path / "r")], capsys)
+    assert code == 2 and err.count("\n") == 1
+    assert f"reachbench verify {missing}: does not exist" in err and "orig_opt" in err
+    assert sorted(p.name for p in tmp_path.iterdir()) == []
