@@ -200,7 +200,8 @@ def verify(model: Any, system: Any = None, reference: str | None = None, *,
         raise UsageError("checkpoint=: pass the checkpoint as the model argument")
     checkpoint, ref = _checkpoint(model, fd_step)
     try:
-        names = solvers if solvers is None or isinstance(solvers, str) else ",".join(solvers)
+        names = (",".join(map(str, solvers)) if isinstance(solvers, (tuple, list))
+                 else solvers)  # anything else is read as the text of --solvers
         request = build_request(
             system, names, grid, times, parameters=parameters, out=out, results=results,
             options={**options, "checkpoint": checkpoint, "reference": reference},

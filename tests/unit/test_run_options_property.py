@@ -212,3 +212,57 @@ def test_any_run_options_end_in_success_or_one_line_naming_the_option(template, 
         assert err.count("\n") == 1, (args, err)
         assert any(a in err for a in args if a.startswith("--")), (args, err)
         assert _tree(root) == before, (args, err)
+
+
+def _keyword(flag: str) -> str:
+    return {"--scheduler": "rollout_scheduler"}.get(flag, flag[2:].replace("-", "_"))
+
+
+#: What a notebook passes: the CLI's texts, and Python values of every type.
+PYTHON = (st.integers() | st.floats(allow_nan=True) | st.booleans() | st.none()
+          | st.tuples(st.integers(-3, 60), st.integers(-3, 60)) | st.sampled_from(HOSTILE))
+#: reachbench.verify's keywords by flag (the model stands for --checkpoint; --set and
+#: --neural-set are dicts, the switches are booleans).
+KEYWORDS = {_keyword(f): s | PYTHON for f, s in OPTIONS.items()
+            if f not in ("--checkpoint", "--set", "--neural-set", "--out", "--results")}
+
+
+@st.composite
+def keywords(draw):
+    names = draw(st.lists(st.sampled_from(sorted(KEYWORDS)), max_size=6, unique=True))
+    return {name: draw(KEYWORDS[name]) for name in names}
+
+
+@settings(max_examples=MAX_EXAMPLES // 2, deadline=None,
+          suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
+@given(kwargs=keywords())
+def test_any_api_keywords_end_in_success_or_one_line_naming_the_option(template, monkeypatch,
+                                                                       kwargs):
+    """The same property through ``reachbench.verify``: its keywords are the run's options."""
+    import numpy as np
+
+    import reachbench
+    from reachbench.core.errors import ReachbenchError
+    from reachbench.core.systems import make_system
+
+    air3d = make_system("air3d")
+    _stand_ins(monkeypatch)
+    base = {"profile": "ci", "grid": 7, "times": 3, "accuracy": "low"}
+    call = {**base, **kwargs}
+    with tempfile.TemporaryDirectory() as tmp:
+        root = Path(tmp) / "ws"
+        shutil.copytree(template, root)
+        before = _tree(root)
+        with contextlib.chdir(root), contextlib.redirect_stderr(io.StringIO()):
+            try:
+                reachbench.verify(lambda t, x: air3d.target(tuple(x.T), np), "air3d", out="api-run",
+                                  results="results", **call)
+                return
+            except ReachbenchError as exc:
+                message, code = str(exc), exc.exit_code
+        event(f"exit {code}")
+        assert code == 2, (call, message)
+        assert "\n" not in message, (call, message)
+        named = [k for k in call if k in message or f"--{k.replace('_', '-')}" in message]
+        assert named or "--scheduler" in message or "solvers=" in message, (call, message)
+        assert _tree(root) == before, (call, message)
