@@ -14,7 +14,7 @@ DeepReach checkpoint's constants) is not copied here: ``owner`` names that const
 it, since those modules sit above this layer or import torch). ``profiles`` names a
 ``{profile: {field: value}}`` table whose entries change it per training profile.
 
-This module is longer than most (about 330 lines): the table is one row per option and
+This module is longer than most (about 390 lines): the table is one row per option and
 splitting it would give the options two owners again.
 """
 
