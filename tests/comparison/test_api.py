@@ -27,7 +27,7 @@ ROOT = Path(__file__).resolve().parents[2]
 SIZE = {"grid": 21, "times": 3, "rollout_samples": 60, "rollout_rounds": 0,
         "reference_check": "off"}
 VALUE_METRICS = ("mse", "band_mse", "mae", "max_error", "volume_error_pct", "false_safe_pct",
-                 "false_unsafe_pct", "iou", "brt_volume_fraction", "brt_volume_pct",
+                 "false_unsafe_pct", "false_reach_pct", "false_unreach_pct", "iou", "brt_volume_fraction", "brt_volume_pct",
                  "boundary_error_max", "boundary_error_rms")
 ROLLOUT_METRICS = ("rollout_marked_reach", "rollout_failures", "rollout_failure_rate_pct")
 KEY = ["solver", "metric", "tau", "disturbance"]
