@@ -13,6 +13,9 @@ A run lives in a working directory::
 samples from a generator seeded by ``(seed, step)`` and the learning rate is a
 function of the step, the resumed run ends with the same weights, bit for bit on
 CPU, as an uninterrupted one.
+
+One module over 300 lines: the loop, its checkpoints, resume and NaN guard share the
+state of one run (``_Run``); apart, each half would reach into the other's fields.
 """
 
 from __future__ import annotations

@@ -7,6 +7,9 @@ follow the DeepReach paper (Fig. 1): overlap in green, disagreement in pink
 false-unreach in a reach problem; light pink: the reverse, false-unsafe or false-reach).
 Shared helpers live in :mod:`reachbench.reporting.plotting`, rollout
 figures in :mod:`reachbench.reporting.rollout_figures`.
+
+One module over 300 lines: every figure here slices the same value functions the same
+way (``_slices``, ``_overlay``), and ``run_figures`` is the one list of what a run draws.
 """
 
 from __future__ import annotations

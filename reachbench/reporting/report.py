@@ -5,6 +5,10 @@ table (``metrics.csv`` or the rows in memory), ``manifest.json`` and the PNG
 figures under ``figures/``. Its blocks and their rendering are in
 :mod:`reachbench.reporting.blocks`, the rollout section in
 :mod:`reachbench.reporting.rollout_report`.
+
+One module over 300 lines: the headline, setup and reference sections read the same
+metric lookup and manifest, and reading a folder back (``load_run``, ``rebuild``) is the
+other half of writing it.
 """
 
 from __future__ import annotations
