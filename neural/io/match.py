@@ -1,8 +1,9 @@
-"""The one check that a loaded model is evaluated on the system it was trained for."""
+"""The checks that a loaded model is evaluated on the system and the domain it was trained for."""
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+import math
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 from reachbench.core.errors import UsageError
@@ -46,3 +47,55 @@ def check_same_system(system, name: str, parameters: Mapping[str, Any], where: s
             raise UsageError(f"{where}: trained with {shown}={value!r}{origin}, but the run has "
                              f"{key}={mine.get(key)!r}; pass --set {key}={value} or drop the "
                              "--set")
+
+
+def check_trained_domain(system, trained: Sequence[tuple[float, float]],
+                         parameters: Mapping[str, Any], where: str, origin: str) -> None:
+    """Refuse a ``system`` whose domain is not the box the model was trained on.
+
+    A network says nothing outside the states it was trained on, and a smaller box is
+    another problem at its edges, so any other domain is refused. Periodic axes are
+    not compared: the model sees headings wrapped to one period, whatever range its
+    training sampled.
+
+    Parameters
+    ----------
+    system : AbstractSystem
+        The system the run evaluates on.
+    trained : sequence of (float, float)
+        The trained ``(lo, hi)`` per state axis.
+    parameters : mapping
+        The parameters of the model's own system: those the run sets otherwise (but the
+        horizon) are the ``--set`` values a message names.
+    where, origin : str
+        How messages start without a ``--set``, and where the trained box comes from.
+
+    Raises
+    ------
+    UsageError
+        One line naming the ``--set``, the trained range and the run's, for an axis
+        whose bounds differ.
+    """
+    box = system.domain
+    changed = {k: v for k, v in system.parameters().items()
+               if k != "horizon" and parameters.get(k) != v}
+    off = [i for i, (lo, hi) in enumerate(trained) if i not in system.periodic_axes
+           and not (_close(box.lo[i], lo) and _close(box.hi[i], hi))]
+    if not off:
+        return
+    more = f" and {len(off) - 2} more axes" if len(off) > 2 else ""
+    learnt = _ranges(system, off[:2], [lo for lo, _ in trained], [hi for _, hi in trained])
+    head = ("--set " + " ".join(f"{k}={v:g}" if isinstance(v, float) else f"{k}={v}"
+                                for k, v in changed.items())) if changed else where
+    fix = f": drop --set {', '.join(changed)}" if changed else ""
+    raise UsageError(f"{head}: the model was trained on {learnt}{more} ({origin}), but the run's "
+                     f"domain has {_ranges(system, off[:2], box.lo, box.hi)}; a different domain "
+                     f"is outside what it learnt{fix}")
+
+
+def _close(a: float, b: float) -> bool:
+    return math.isclose(a, b, rel_tol=1e-9, abs_tol=1e-12)
+
+
+def _ranges(system, axes: Sequence[int], lo: Sequence[float], hi: Sequence[float]) -> str:
+    return ", ".join(f"{system.axis_names[i]} in [{lo[i]:g}, {hi[i]:g}]" for i in axes)

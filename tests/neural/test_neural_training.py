@@ -150,6 +150,8 @@ def test_finished_model_round_trips_through_model_pt(tmp_path):
     assert all(isinstance(v, torch.Tensor) for v in state.values())  # a plain state dict
     with pytest.raises(UsageError, match="trained with omega_max=3.0"):
         neural.load_native(tmp_path / MODEL, make_system("air3d", {"omega_max": "2"}))
+    with pytest.raises(UsageError, match="trained with extent=1.0"):  # config.json has the domain
+        neural.load_native(tmp_path / MODEL, make_system("air3d", {"extent": "1.05"}))
     shorter = neural.load_native(tmp_path / MODEL, make_system("air3d", {"horizon": "0.5"}))
     assert shorter.spec.time_scale == 1.0  # time keeps the scale it was trained with
 

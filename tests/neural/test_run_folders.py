@@ -165,6 +165,29 @@ def test_a_flag_or_set_that_contradicts_the_folder_names_both_values(tmp_path, c
     assert not (tmp_path / "out").exists()
 
 
+@pytest.mark.parametrize("extent", ["1.05", "0.5", "2"])
+def test_a_set_that_changes_the_trained_domain_is_refused(tmp_path, capsys, extent):
+    # issue 26: extent=1.05 was scored on a box the network never saw, exit 0
+    run = make_run(tmp_path / "run")
+    _refused(capsys, _verify(run, tmp_path / "out", "--set", f"extent={extent}"),
+             f"--set extent={extent}:", "trained on x in [-1, 1], y in [-1, 1]",
+             "outside what it learnt", "drop --set extent")
+    code = main(["run", "dubins3d", "--solvers", "neural", "--checkpoint", str(run), "--set",
+                 f"extent={extent}", "--out", str(tmp_path / "out"), "--results",
+                 str(tmp_path / "r"), *FAST])
+    _refused(capsys, code, f"--set extent={extent}:", "drop --set extent")
+    assert not (tmp_path / "out").exists()
+
+
+def test_a_set_of_the_trained_extent_is_no_contradiction(tmp_path):
+    from neural.io.deepreach.folder import load_run_folder
+    from reachbench.core.systems import make_system
+
+    run = make_run(tmp_path / "run")
+    system = make_system("dubins3d", {"extent": 1.0, "horizon": 0.5})
+    assert load_run_folder(run, system=system).model.system is system
+
+
 def test_a_wrong_normalisation_stops_the_run_at_the_boundary_check(tmp_path, capsys):
     # the vanilla form on a network trained as a diff model: V(x, 0) is a constant
     run = make_run(tmp_path / "run", {"diff_model": False})
@@ -229,3 +252,11 @@ def test_the_published_run_folders_load_and_meet_their_boundary_condition(name, 
     assert (loaded.model.spec.depth, loaded.model.spec.width) == (4, 512)
     check = boundary_check(loaded.model)
     assert check.max < GROSS * check.span and check.rms < 0.02 * check.span, check
+
+
+@pytest.mark.skipif(not SHARED.is_dir(), reason="../shared/models/deepreach-verification absent")
+def test_the_published_model_refuses_a_domain_it_was_not_trained_on(tmp_path, capsys):
+    _refused(capsys, _verify(SHARED / "dubins3dexpertavoidtube", tmp_path / "out", "--set",
+                             "extent=1.05"),
+             "--set extent=1.05:", "x in [-1, 1]", "drop --set extent")
+    assert not (tmp_path / "out").exists()

@@ -78,6 +78,11 @@ class DynamicsClass:
                              "run folder of the DeepReach version reachbench reads")
         return spec.default
 
+    def trained_box(self, opts: Mapping[str, Any]) -> list[tuple[float, float]]:
+        """The box the model was trained on: ``state_mean +/- state_var`` per axis (DeepReach
+        samples the network's normalised input uniformly in ``[-1, 1]``)."""
+        return [(m - v, m + v) for m, v in zip(self.state_mean(opts), self.state_var(opts))]
+
     def parameters(self, opts: Mapping[str, Any], where: str) -> dict[str, Any]:
         """The system parameters the options set (``set_mode`` included where it is one)."""
         out = {}

@@ -11,7 +11,8 @@ parameters (-> a reachbench system, :mod:`neural.io.deepreach.classes`), the net
 (``model`` activation, ``num_hl``, ``num_nl``), the time range, the set mode, the
 value form (``diff_model``, or ``deepReach_model``) and the class's normalisation.
 The options pickle is read by :func:`neural.io.deepreach.safe_pickle.load_namespace` (nothing in it
-runs); the weights with ``weights_only``.
+runs); the weights with ``weights_only``. (Over 300 lines: a folder's layout, its reading
+and its checks against the run are one concept.)
 """
 
 from __future__ import annotations
@@ -26,7 +27,7 @@ from typing import Any, NamedTuple
 
 from reachbench.core.errors import UsageError
 
-from ..match import check_same_system
+from ..match import check_same_system, check_trained_domain
 from .classes import DynamicsClass, check_types, dynamics_class
 from .safe_pickle import load_namespace
 
@@ -150,13 +151,19 @@ class RunFolder:
                                  f"{OPTIONS_FILE}); drop the flag")
 
     def check_system(self, system) -> None:
-        """Refuse a system other than the folder's, or the folder's with other parameters."""
+        """Refuse a system other than the folder's, the folder's with other parameters, or
+        with a domain other than the trained box (a ``--set extent``)."""
+        from reachbench.core.systems import make_system
+
         check_same_system(system, self.system_name, self.overrides, self.where,
                           label=f"{self.dynamics.name} (reachbench system {self.system_name})",
                           names={o.parameter: o.name for o in self.dynamics.options},
                           origin=f" ({OPTIONS_FILE})",
                           fix=f"; run `reachbench run {self.system_name} --checkpoint "
                               f"{self.root}` or `reachbench verify {self.root}`")
+        check_trained_domain(system, self.dynamics.trained_box(self.options),
+                             make_system(self.system_name, self.overrides).parameters(),
+                             self.where, f"state_mean +/- state_var of {self.dynamics.name}")
         mode = self.options.get("set_mode", "avoid")
         if system.mode != mode:
             raise UsageError(f"{self.where}: trained with set_mode={mode!r}, but {system.name} "
