@@ -28,6 +28,9 @@ import hashlib
 import io
 import json
 import os
+import pickle
+import pickletools
+import zipfile
 from pathlib import Path
 from typing import Any
 
@@ -47,6 +50,9 @@ LOG_COLUMNS = ("step", "loss", "pde", "boundary", "tau_max", "lr", "elapsed_s")
 
 _MAGIC = b"reachbench-checkpoint/2"
 _HEADER_MAX = 256  # the header line is ~110 bytes; a longer "line" is not a header
+_ZIP = b"PK\x03\x04"
+#: How ``torch.save``'s older (non-zip) format starts a file: its magic number, pickled.
+_LEGACY_HEADER = pickle.dumps(torch.serialization.MAGIC_NUMBER, protocol=2)
 
 
 class DamagedFile(UsageError):
@@ -216,7 +222,7 @@ def read_state_dict(path: str | os.PathLike, where: str | None = None) -> dict[s
     try:
         data = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:  # a foreign pickle, a truncated file, not a torch file at all
-        raise UsageError(f"{where}: not a loadable torch state dict ({_first_line(exc)})") from None
+        raise UsageError(_unloadable(path, where, exc)) from None
     if isinstance(data, dict):
         for key in ("model", "state_dict", "model_state_dict"):
             if isinstance(data.get(key), dict):
@@ -227,9 +233,50 @@ def read_state_dict(path: str | os.PathLike, where: str | None = None) -> dict[s
     return data
 
 
+def _unloadable(path: Path, where: str, exc: Exception) -> str:
+    """The one line for a file ``torch.load`` refuses: a torch file cut short or altered
+    says so and how to get it back; anything else, torch's first sentence."""
+    named = "the file" if str(path) in where else str(path)
+    with open(path, "rb") as fh:
+        head = fh.read(16)
+    # A zip (torch's format) keeps its directory at the end: cut, it is no zip. A file of
+    # the older format is five pickles and the raw tensors: cut in the pickles, they do not
+    # parse; cut after them, torch fails on anything but its weights-only refusal.
+    legacy = _starts_as(head, _LEGACY_HEADER)
+    if isinstance(exc, EOFError) or "corrupt" in str(exc) \
+            or _starts_as(head, _ZIP) and not zipfile.is_zipfile(path) \
+            or legacy and (_pickles_cut(path) or "weights only" not in str(exc).lower()):
+        return (f"{where}: {named} is truncated or damaged ({path.stat().st_size} bytes, not a "
+                "complete torch file); download or export it again")
+    return f"{where}: not a loadable torch state dict ({_first_line(exc)})"
+
+
+def _starts_as(head: bytes, magic: bytes) -> bool:
+    """Whether ``head`` begins with ``magic``, or ends inside it."""
+    n = min(len(head), len(magic))
+    return head[:n] == magic[:n]
+
+
+def _pickles_cut(path: Path) -> bool:
+    """Whether the five pickles an older-format torch file starts with are cut (parsed by
+    :mod:`pickletools`, which runs nothing)."""
+    with open(path, "rb") as fh:
+        try:
+            for _ in range(5):
+                for _op in pickletools.genops(fh):
+                    pass
+        except ValueError:  # pickletools' "pickle exhausted before seeing STOP"
+            return True
+    return False
+
+
 def _first_line(exc: Exception) -> str:
+    """The exception's type and first sentence (torch's messages run over many lines)."""
     text = str(exc).strip()
-    return (text.splitlines()[0] if text else type(exc).__name__)[:160]
+    sentence = text.splitlines()[0].split(". ")[0].rstrip(".") if text else ""
+    if len(sentence) > 160:
+        sentence = sentence[:160].rsplit(" ", 1)[0] + " ..."
+    return f"{type(exc).__name__}: {sentence}" if sentence else type(exc).__name__
 
 
 def read_config(path: str | os.PathLike) -> dict[str, Any]:

@@ -1,6 +1,7 @@
 """Neural options are refused up front, in one line, before anything is written or trained."""
 
 import tracemalloc
+from pathlib import Path
 
 import pytest
 import torch
@@ -75,6 +76,40 @@ def test_bad_deepreach_constants(tmp_path, capsys, deepreach_file, args, message
     err = _refused(tmp_path, capsys, "air3d", "--checkpoint", deepreach_file,
                    "--checkpoint-format", "deepreach", *args)
     assert message in err
+
+
+@pytest.mark.parametrize("legacy", [False, True], ids=["zip", "legacy"])
+@pytest.mark.parametrize("keep", [0.98, 0.7, 0.5, 0.2, 0.0])
+def test_a_truncated_checkpoint_says_so_in_one_whole_line(tmp_path, capsys, deepreach_file,
+                                                          legacy, keep):
+    # issue 26: torch's multi-line text was cut mid-sentence at 160 characters
+    state = torch.load(deepreach_file, weights_only=True)
+    torch.save(state, deepreach_file, _use_new_zipfile_serialization=not legacy)
+    data = Path(deepreach_file).read_bytes()
+    Path(deepreach_file).write_bytes(data[:int(len(data) * keep)])
+    err = _refused(tmp_path, capsys, "air3d", "--checkpoint", deepreach_file,
+                   "--checkpoint-format", "deepreach")
+    assert err == (f"reachbench: error: --checkpoint {deepreach_file}: the file is truncated "
+                   f"or damaged ({int(len(data) * keep)} bytes, not a complete torch file); "
+                   "download or export it again"), err
+
+
+class _Payload:
+    """Not a tensor: ``weights_only`` loading refuses to unpickle it."""
+
+
+def test_a_file_torch_refuses_is_named_by_whole_sentences(tmp_path):
+    from neural.io.checkpoint import read_state_dict
+
+    torch.save({"w": _Payload()}, tmp_path / "foreign.pth")  # a whole file, not a state dict
+    (tmp_path / "text.pth").write_text("hello, not a torch file at all")
+    for name, ending in (("foreign.pth", "(UnpicklingError: Weights only load failed)"),
+                         ("text.pth", ")")):
+        with pytest.raises(UsageError) as info:
+            read_state_dict(tmp_path / name, "--checkpoint X")
+        message = str(info.value)
+        assert message.startswith("--checkpoint X: not a loadable torch state dict (")
+        assert message.endswith(ending) and "\n" not in message, message
 
 
 @pytest.mark.parametrize("text,message", [
