@@ -104,7 +104,7 @@ def solve(
         raise UsageError(f"problem 'brat' needs an obstacle, and system {system.name!r} has none")
     if save_times not in ("all", "last"):
         raise UsageError(f"save_times={save_times!r}; choose 'all' or 'last'")
-    generic = not isinstance(system, ControlAffineSystem)
+    generic = not (isinstance(system, ControlAffineSystem) and system.has_box_inputs)
     n_saved = len(times) if save_times == "all" else 1
     check_memory(grid, settings, n_saved, generic=generic, limit=memory_limit)
     if settings.threads is not None:

@@ -9,6 +9,7 @@ from reachbench.core.errors import UsageError
 from reachbench.core.systems.air3d import Air3D
 from reachbench.core.systems.analytic import Advection2D, Integrator1D, Integrator2D, ReachAvoid1D
 from reachbench.core.systems.base import AbstractSystem, Box, ControlAffineSystem, param
+from reachbench.core.systems.input_bounds import Ball
 from reachbench.core.systems.collision6d import Collision6D
 from reachbench.core.systems.collision9d import Collision9D
 from reachbench.core.systems.cooperative import Cooperative3D
@@ -133,6 +134,7 @@ __all__ = [
     "AbstractSystem",
     "Advection2D",
     "Air3D",
+    "Ball",
     "Box",
     "Car5D",
     "Collision6D",

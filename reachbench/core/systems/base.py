@@ -24,10 +24,10 @@ import abc
 import dataclasses
 import math
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
 from typing import Any, ClassVar
 
-from reachbench.core.systems.input_bounds import centre_radius, magnitude
+from reachbench.core.systems.input_bounds import (Ball, Box, ball_alpha, ball_optimum, ball_term,
+                                                  centre_radius, magnitude)
 
 Components = tuple  # one entry per axis: an array, a tensor or a float
 
@@ -37,40 +37,6 @@ MODES = ("avoid", "reach")
 def param(default: Any, help: str) -> Any:
     """A system parameter: a dataclass field with a help text for ``reachbench list``."""
     return dataclasses.field(default=default, metadata={"help": help})
-
-
-@dataclass(frozen=True)
-class Box:
-    """An axis-aligned box ``[lo, hi]``; zero-dimensional boxes mean "no input"."""
-
-    lo: tuple[float, ...]
-    hi: tuple[float, ...]
-
-    def __post_init__(self) -> None:
-        object.__setattr__(self, "lo", tuple(float(v) for v in self.lo))
-        object.__setattr__(self, "hi", tuple(float(v) for v in self.hi))
-        if len(self.lo) != len(self.hi):
-            raise ValueError(f"Box bounds differ in length: lo={self.lo}, hi={self.hi}")
-        for a, b in zip(self.lo, self.hi):
-            if not a <= b:
-                raise ValueError(f"Box needs lo <= hi, got lo={self.lo}, hi={self.hi}")
-
-    @property
-    def dim(self) -> int:
-        return len(self.lo)
-
-    @property
-    def center(self) -> tuple[float, ...]:
-        return tuple(0.5 * (a + b) for a, b in zip(self.lo, self.hi))
-
-    @property
-    def radius(self) -> tuple[float, ...]:
-        return tuple(0.5 * (b - a) for a, b in zip(self.lo, self.hi))
-
-    @property
-    def magnitude(self) -> tuple[float, ...]:
-        """Largest absolute value per axis, ``max(|lo|, |hi|)``."""
-        return tuple(max(abs(a), abs(b)) for a, b in zip(self.lo, self.hi))
 
 
 def _is_const(v: Any) -> bool:
@@ -270,11 +236,13 @@ class AbstractSystem(abc.ABC):
 
 
 class ControlAffineSystem(AbstractSystem):
-    """``f(x, u, d) = f0(x) + G_u(x) u + G_d(x) d`` with box inputs.
+    """``f(x, u, d) = f0(x) + G_u(x) u + G_d(x) d`` with box or ball inputs.
 
     Implement :meth:`drift`, :meth:`control_matrix` and :meth:`disturbance_matrix`
     (rows per state axis, one entry per input; plain ``0.0`` marks a structural zero);
-    the Hamiltonian, optimal inputs and dissipation bounds follow.
+    the Hamiltonian, optimal inputs and dissipation bounds follow. A player whose
+    inputs lie in a disc or ball declares it as :attr:`control_set` (or
+    :attr:`disturbance_set`) and its bounding box as ``control_box``.
     """
 
     @abc.abstractmethod
@@ -289,7 +257,27 @@ class ControlAffineSystem(AbstractSystem):
     def disturbance_matrix(self, x: Components, xp: Any) -> tuple[Components, ...]:
         """``G_d(x)`` as rows (state axes) of entries (disturbances)."""
 
-    # -- input bounds, possibly depending on the state -------------------------------
+    # -- input sets: boxes (possibly depending on the state) or balls -----------------
+    @property
+    def control_set(self) -> "Box | Ball":
+        """The control's set: :attr:`control_box` unless overridden with a :class:`Ball`.
+
+        A ball player ignores :meth:`control_bounds`; its ``control_box`` must be the
+        ball's bounding box (``self.control_set.box``), the hull the speed bound and
+        the samplers read.
+        """
+        return self.control_box
+
+    @property
+    def disturbance_set(self) -> "Box | Ball":
+        """The disturbance's set; see :attr:`control_set`."""
+        return self.disturbance_box
+
+    @property
+    def has_box_inputs(self) -> bool:
+        """Whether both players' sets are boxes (what the compiled grid kernel takes)."""
+        return not isinstance(self.control_set, Ball) and not isinstance(self.disturbance_set, Ball)
+
     def control_bounds(self, x: Components, xp: Any) -> tuple[Components, Components]:
         """``(lo, hi)``: the control's bounds at ``x``, one entry per control.
 
@@ -315,14 +303,20 @@ class ControlAffineSystem(AbstractSystem):
                 or cls.disturbance_bounds is not ControlAffineSystem.disturbance_bounds)
 
     def _player(self, which: int, x, xp):
-        """``(centres, radii, matrix, sign)`` of the control (0) or the disturbance (1)."""
+        """``(centres, radii, matrix, sign, ball)`` of the control (0) or the disturbance (1).
+
+        ``ball`` is the player's :class:`Ball` (``None`` for a box; then the centres and
+        radii are those of its bounds at ``x``).
+        """
         if which == 0:
-            (lo, hi), matrix, s = self.control_bounds(x, xp), self.control_matrix(x, xp), self.control_sign
+            own, matrix, s = self.control_set, self.control_matrix(x, xp), self.control_sign
         else:
-            (lo, hi), matrix, s = (self.disturbance_bounds(x, xp), self.disturbance_matrix(x, xp),
-                                   -self.control_sign)
+            own, matrix, s = self.disturbance_set, self.disturbance_matrix(x, xp), -self.control_sign
+        if isinstance(own, Ball):
+            return list(own.centre), [], matrix, s, own
+        lo, hi = self.control_bounds(x, xp) if which == 0 else self.disturbance_bounds(x, xp)
         pairs = [centre_radius(a, b) for a, b in zip(lo, hi)]
-        return [c for c, _ in pairs], [r for _, r in pairs], matrix, s
+        return [c for c, _ in pairs], [r for _, r in pairs], matrix, s, None
 
     # The switching function of input j is s_j = (G^T p)_j; a maximiser plays
     # center + radius * sign(s_j) (the box centre where s_j == 0, as DeepReach does).
@@ -341,14 +335,20 @@ class ControlAffineSystem(AbstractSystem):
     def hamiltonian(self, x, p, xp):
         h = dot(p, self.drift(x, xp))
         for which in (0, 1):
-            centres, radii, matrix, s = self._player(which, x, xp)
-            for sw, c, r in zip(self._switching(matrix, p, len(centres)), centres, radii):
+            centres, radii, matrix, s, ball = self._player(which, x, xp)
+            switching = self._switching(matrix, p, len(centres))
+            if ball is not None:
+                h = h + ball_term(switching, ball, s, xp)
+                continue
+            for sw, c, r in zip(switching, centres, radii):
                 h = h + sw * c + s * r * abs_(sw, xp)
         return h
 
     def _optimal(self, player: int, x, p, xp) -> Components:
-        centres, radii, matrix, s = self._player(player, x, xp)
+        centres, radii, matrix, s, ball = self._player(player, x, xp)
         sw = self._switching(matrix, p, len(centres))
+        if ball is not None:
+            return ball_optimum(sw, ball, s, xp)
         return tuple(c + s * r * sign(w, xp) for w, c, r in zip(sw, centres, radii))
 
     def optimal_control(self, x, p, xp):
@@ -373,8 +373,8 @@ class ControlAffineSystem(AbstractSystem):
         try:
             with np.errstate(all="ignore"):
                 if self.has_state_bounds:
-                    alphas = self._alphas(probe, np, self.control_box.magnitude,
-                                          self.disturbance_box.magnitude)
+                    alphas = self._alphas(probe, np, self._magnitudes(0, probe, np, True),
+                                          self._magnitudes(1, probe, np, True))
                 else:
                     alphas = self.dissipation_bounds(probe, np)
         except (TypeError, ValueError):  # a formula branching on the state: not constant
@@ -384,20 +384,33 @@ class ControlAffineSystem(AbstractSystem):
         return math.sqrt(sum(float(a) ** 2 for a in alphas))
 
     def dissipation_bounds(self, x, xp):
-        um = [magnitude(a, b, xp) for a, b in zip(*self.control_bounds(x, xp))]
-        dm = [magnitude(a, b, xp) for a, b in zip(*self.disturbance_bounds(x, xp))]
-        return self._alphas(x, xp, um, dm)
+        return self._alphas(x, xp, self._magnitudes(0, x, xp), self._magnitudes(1, x, xp))
+
+    def _magnitudes(self, which: int, x, xp, hull: bool = False):
+        """``max |u_j|`` per input of a box player (at its bounds at ``x``, or its
+        constant box with ``hull``); a ball player's :class:`Ball` itself."""
+        own = self.control_set if which == 0 else self.disturbance_set
+        if isinstance(own, Ball):
+            return own
+        if hull:
+            return own.magnitude
+        bounds = self.control_bounds(x, xp) if which == 0 else self.disturbance_bounds(x, xp)
+        return [magnitude(a, b, xp) for a, b in zip(*bounds)]
 
     def _alphas(self, x, xp, um, dm):
+        """``|f0_i| + sum_j |G_ij| max|u_j| + ...`` (box players, ``um``/``dm`` the
+        magnitudes) or ``+ ball_alpha`` (a :class:`Ball` player): bounds on ``|f_i|``."""
         f0 = self.drift(x, xp)
         gu = self.control_matrix(x, xp)
         gd = self.disturbance_matrix(x, xp)
         alphas = []
         for i in range(self.state_dim):
             a = abs_(f0[i], xp)
-            for g, mag in zip(gu[i], um):
-                a = a + abs_(g, xp) * mag
-            for g, mag in zip(gd[i], dm):
-                a = a + abs_(g, xp) * mag
+            for row, mags in ((gu[i], um), (gd[i], dm)):
+                if isinstance(mags, Ball):
+                    a = a + ball_alpha(row, mags, xp)
+                    continue
+                for g, mag in zip(row, mags):
+                    a = a + abs_(g, xp) * mag
             alphas.append(a)
         return tuple(alphas)

@@ -11,11 +11,19 @@ every other, so these are worth running before trusting a run of a new system.
   the shapes the solvers use, broadcast grids included, and finite;
 * ``parity``: the numpy and the torch formulas agree (torch is imported here only);
 * ``hamiltonian``: ``H(x, p) = p . f(x, u*, d*)``, the optimal inputs lie in their
-  bounds, and no input from the boxes (their vertices and random draws: brute force)
-  does better for its player than the optimal one;
+  sets, and no input drawn from the declared sets (a box's vertices and uniform draws,
+  a ball's axis points, uniform draws in it and on its sphere: brute force) does
+  better for its player than the optimal one;
 * ``dissipation``: ``alpha_i(x) >= |dH/dp_i|`` (central differences in ``p``);
 * ``periodic``: target, obstacle and Hamiltonian take the same values at both ends of
   each periodic axis.
+
+Tolerances are relative to the magnitudes involved (``rtol * scale + atol``, the
+scale ``sum_i |p_i| |f_i|`` for a value of ``p . f``): a system with speeds in the
+hundreds carries rounding errors far above any fixed absolute tolerance.
+
+One module over 300 lines: the checks share their samplers and tolerances, and
+``check-system`` reads them as one list.
 """
 
 from __future__ import annotations
@@ -27,9 +35,14 @@ from typing import Any
 import numpy as np
 
 from reachbench.core.systems.base import MODES, AbstractSystem, Box
+from reachbench.core.systems.input_bounds import Ball, ball_draws
 
 #: Vertices of an input box are enumerated up to this dimension (2**6 = 64 of them).
 MAX_VERTEX_DIM = 6
+
+#: Relative and absolute tolerance of a value of ``p . f`` (the Hamiltonian): float64
+#: rounding of a sum of products is a few ulps of ``sum_i |p_i f_i|``.
+RTOL, ATOL = 1e-9, 1e-10
 
 
 def _states(system: AbstractSystem, n: int, rng) -> np.ndarray:
@@ -58,9 +71,20 @@ def check_structure(system: AbstractSystem) -> list[str]:
     periodic = tuple(system.periodic_axes)
     if len(set(periodic)) != len(periodic) or not all(0 <= a < n for a in periodic):
         out.append(f"periodic_axes {periodic} must be distinct axis indices in 0..{n - 1}")
-    for which in ("control_box", "disturbance_box"):
-        if not isinstance(getattr(system, which), Box):
-            out.append(f"{which} must be a Box (Box((), ()) for none)")
+    for which in ("control", "disturbance"):
+        box = getattr(system, f"{which}_box")
+        if not isinstance(box, Box):
+            out.append(f"{which}_box must be a Box (Box((), ()) for none)")
+            continue
+        own = getattr(system, f"{which}_set", box)
+        if isinstance(own, Ball):
+            hull = own.box
+            if own.dim != box.dim or any(a > b for a, b in zip(box.lo, hull.lo)) \
+                    or any(a < b for a, b in zip(box.hi, hull.hi)):
+                out.append(f"{which}_box {box} must contain the bounding box {hull} of "
+                           f"{which}_set {own} (return self.{which}_set.box)")
+        elif not isinstance(own, Box):
+            out.append(f"{which}_set must be a Box or a Ball, got {type(own).__name__}")
     if system.mode not in MODES:
         out.append(f"mode {system.mode!r} must be one of {MODES}")
     if "horizon" not in system.parameters():
@@ -155,7 +179,9 @@ def check_parity(system: AbstractSystem, seed: int = 0, rtol: float = 1e-12,
     for name, a, b in pairs:
         b = b.detach().cpu().numpy() if isinstance(b, torch.Tensor) else b
         a, b = _full(a, n), _full(b, n)
-        bad = ~np.isclose(a, b, rtol=rtol, atol=atol)
+        # atol scaled by the quantity's magnitude: a Hamiltonian of large terms that
+        # cancel to ~0 carries their rounding, not its own
+        bad = ~np.isclose(a, b, rtol=rtol, atol=atol * (1 + float(np.max(np.abs(a)))))
         if bad.any():
             out.append(f"parity: {name} differs between numpy and torch "
                        + _where(bad, float(np.max(np.abs(a - b))), "(|difference|)"))
@@ -169,14 +195,45 @@ def _vertices(lo: list[np.ndarray], hi: list[np.ndarray]) -> list[tuple[np.ndarr
             for corner in itertools.product((0, 1), repeat=len(lo))]
 
 
+def _input_trials(own: Any, bounds: list[tuple[np.ndarray, np.ndarray]], n: int, rng,
+                  draws: int) -> list[tuple[np.ndarray, ...]]:
+    """Inputs drawn from one player's declared set: a box's vertices and uniform draws
+    within its bounds at each state; a ball's ``c +/- r e_j``, uniform draws in it and on
+    its sphere (where a maximiser of a linear function lies)."""
+    if isinstance(own, Ball):
+        axes = [tuple(_full(c + (sgn * own.radius if k == j else 0.0), n)
+                      for k, c in enumerate(own.centre))
+                for j in range(own.dim) for sgn in (-1.0, 1.0)]
+        return axes + [ball_draws(own, n, rng, surface=k % 2 == 1) for k in range(2 * draws)]
+    lo_s, hi_s = [a for a, _ in bounds], [c for _, c in bounds]
+    return _vertices(lo_s, hi_s) + [tuple(a + (c - a) * rng.random(n) for a, c in bounds)
+                                    for _ in range(draws if bounds else 0)]
+
+
+def _outside(own: Any, bounds, best, n: int) -> list[tuple[str, np.ndarray, np.ndarray]]:
+    """``(what, mask, distance)`` where an optimal input leaves its set."""
+    if isinstance(own, Ball):
+        dist = np.sqrt(sum((_full(v, n) - c) ** 2 for v, c in zip(best, own.centre))) - own.radius
+        return [("", dist > 1e-9 * (1 + own.radius), dist)]
+    out = []
+    for j, ((lo, hi), v) in enumerate(zip(bounds, best)):
+        v = _full(v, n)
+        tol = 1e-9 * (1 + np.maximum(np.abs(lo), np.abs(hi)))
+        out.append((f"[{j}]", (v < lo - tol) | (v > hi + tol), np.maximum(lo - v, v - hi)))
+    return out
+
+
 def check_hamiltonian(system: AbstractSystem, seed: int = 1, n: int = 200,
                       draws: int = 5) -> list[str]:
-    """``H = p . f(x, u*, d*)``; ``u*``, ``d*`` in their bounds; no input of the boxes beats them.
+    """``H = p . f(x, u*, d*)``; ``u*``, ``d*`` in their sets; no input of the sets beats them.
 
-    Brute force over the input sets: each box's vertices (up to
+    Brute force over the declared input sets (``control_set`` where the system has
+    one, else ``control_box``; the same for the disturbance): a box's vertices (up to
     :data:`MAX_VERTEX_DIM` inputs) and ``draws`` uniform draws, at the state-dependent
-    bounds where the system has them. Avoid: the control maximises and the disturbance
-    minimises ``p . f``; reach: the reverse.
+    bounds where the system has them; a ball's axis points and ``draws`` uniform draws
+    in it and as many on its sphere. Avoid: the control maximises and the disturbance
+    minimises ``p . f``; reach: the reverse. Equalities and "beats" hold to
+    ``RTOL * sum_i |p_i| |f_i| + ATOL``.
     """
     rng = np.random.default_rng(seed)
     x = tuple(_states(system, n, rng).T)
@@ -185,12 +242,15 @@ def check_hamiltonian(system: AbstractSystem, seed: int = 1, n: int = 200,
     d = system.optimal_disturbance(x, p, np)
     h = _full(system.hamiltonian(x, p, np), n)
 
-    def pf(uu, dd) -> np.ndarray:
-        return _full(sum(pi * fi for pi, fi in zip(p, system.dynamics(x, uu, dd, np))), n)
+    def pf(uu, dd) -> tuple[np.ndarray, np.ndarray]:
+        """``p . f(x, uu, dd)`` and its scale ``sum_i |p_i| |f_i|``."""
+        f = system.dynamics(x, uu, dd, np)
+        return (_full(sum(pi * fi for pi, fi in zip(p, f)), n),
+                _full(sum(np.abs(pi * fi) for pi, fi in zip(p, f)), n))
 
     out = []
-    attained = pf(u, d)
-    bad = ~np.isclose(attained, h, rtol=0, atol=1e-10 * (1 + np.abs(h)))
+    attained, scale = pf(u, d)
+    bad = ~(np.abs(attained - h) <= RTOL * (scale + np.abs(h)) + ATOL)
     if bad.any():
         out.append("hamiltonian: H(x, p) != p . f(x, u*, d*) "
                    + _where(bad, float(np.max(np.abs(attained - h))), "(|difference|)"))
@@ -203,33 +263,29 @@ def check_hamiltonian(system: AbstractSystem, seed: int = 1, n: int = 200,
     players = (("control", system.control_box, u, 1.0), ("disturbance", system.disturbance_box,
                                                          d, -1.0))
     for which, box, best, role in players:
-        b = bounds(which, box)
-        for j, ((lo, hi), v) in enumerate(zip(b, best)):
-            v = _full(v, n)
-            if np.any(lo > hi):
-                out.append(f"{which}_bounds: lo > hi for input {j} at some states")
-            outside = (v < lo - 1e-9) | (v > hi + 1e-9)
-            if outside.any():
-                out.append(f"optimal_{which}[{j}] leaves its bounds "
-                           + _where(outside, float(np.max(np.maximum(lo - v, v - hi))),
-                                    "(distance)"))
-        lo_s, hi_s = [a for a, _ in b], [c for _, c in b]
-        trials = _vertices(lo_s, hi_s) + [tuple(a + (c - a) * rng.random(n) for a, c in b)
-                                          for _ in range(draws if b else 0)]
+        own = getattr(system, f"{which}_set", box)
+        kind = "ball" if isinstance(own, Ball) else "box"
+        b = [] if kind == "ball" else bounds(which, box)
+        if any(np.any(lo > hi) for lo, hi in b):
+            out.append(f"{which}_bounds: lo > hi at some states")
+        for what, mask, dist in _outside(own, b, best, n):
+            if mask.any():
+                out.append(f"optimal_{which}{what} leaves its {kind} "
+                           + _where(mask, float(np.max(dist)), "(distance)"))
         # this player maximises p . f when role * (+1 avoid, -1 reach) > 0: from the mode
         # itself, not control_sign, which a wrong system may have wrong too
         sense = role * (1.0 if system.mode == "avoid" else -1.0)
         worst = np.zeros(n, dtype=bool)
         gain = 0.0
-        for alt in trials:
-            value = pf(alt, d) if which == "control" else pf(u, alt)
+        for alt in _input_trials(own, b, n, rng, draws):
+            value, alt_scale = pf(alt, d) if which == "control" else pf(u, alt)
             better = sense * (value - h)
-            beaten = better > 1e-10 * (1 + np.abs(h))
+            beaten = better > RTOL * (alt_scale + scale + np.abs(h)) + ATOL
             worst |= beaten
             gain = max(gain, float(better.max()))
         if worst.any():
             role_text = "maximises" if sense > 0 else "minimises"
-            out.append(f"hamiltonian: an input from the {which} box beats optimal_{which} "
+            out.append(f"hamiltonian: an input from the {which} {kind} beats optimal_{which} "
                        f"(the {which} {role_text} in {system.mode} mode) "
                        + _where(worst, gain, "(by)"))
     return out
@@ -237,7 +293,11 @@ def check_hamiltonian(system: AbstractSystem, seed: int = 1, n: int = 200,
 
 def check_dissipation(system: AbstractSystem, seed: int = 2, n: int = 300,
                       eps: float = 1e-6) -> list[str]:
-    """``alpha_i(x) >= |dH/dp_i|`` by central differences of ``H`` in ``p``."""
+    """``alpha_i(x) >= |dH/dp_i|`` by central differences of ``H`` in ``p``.
+
+    To ``1e-6 (1 + alpha_i)`` plus the rounding of ``H`` (a few ulps of ``|H|``)
+    divided by the step, ``1e-15 |H| / eps``.
+    """
     rng = np.random.default_rng(seed)
     x = tuple(_states(system, n, rng).T)
     p = rng.normal(size=(n, system.state_dim))
@@ -246,10 +306,14 @@ def check_dissipation(system: AbstractSystem, seed: int = 2, n: int = 300,
     for i in range(system.state_dim):
         dp = np.zeros_like(p)
         dp[:, i] = eps
-        slope = (system.hamiltonian(x, tuple((p + dp).T), np)
-                 - system.hamiltonian(x, tuple((p - dp).T), np)) / (2 * eps)
-        excess = np.abs(_full(slope, n)) - _full(alphas[i], n)
-        bad = excess > 1e-6
+        h_plus = _full(system.hamiltonian(x, tuple((p + dp).T), np), n)
+        h_minus = _full(system.hamiltonian(x, tuple((p - dp).T), np), n)
+        slope = (h_plus - h_minus) / (2 * eps)
+        alpha = _full(alphas[i], n)
+        excess = np.abs(slope) - alpha
+        # H's own rounding (a few ulps of |H|) divided by the step 2 eps
+        bad = excess > 1e-6 * (1 + np.abs(alpha)) + 1e-15 * np.maximum(np.abs(h_plus),
+                                                                        np.abs(h_minus)) / eps
         if bad.any():
             out.append(f"dissipation_bounds[{i}] ({system.axis_names[i]}) is below |dH/dp_{i}| "
                        + _where(bad, float(excess.max()), "(by)"))
@@ -272,7 +336,7 @@ def check_periodic(system: AbstractSystem, seed: int = 3, n: int = 100) -> list[
             fns.append(("obstacle", lambda s: system.obstacle(s, np)))
         for name, fn in fns:
             a, b = _full(fn(tuple(lo.T)), n), _full(fn(tuple(hi.T)), n)
-            bad = ~np.isclose(a, b, rtol=1e-9, atol=1e-9)
+            bad = ~np.isclose(a, b, rtol=1e-9, atol=1e-9 * (1 + float(np.max(np.abs(a)))))
             if bad.any():
                 out.append(f"periodic axis {system.axis_names[axis]}: {name} differs at its "
                            f"two ends {system.domain.lo[axis]:g} and {system.domain.hi[axis]:g} "

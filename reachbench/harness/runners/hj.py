@@ -80,6 +80,9 @@ def validate_options(request) -> None:
         raise UsageError(f"--solvers {NAME}: {system.name} has input bounds that depend on the "
                          "state, and hj_reachability's input sets are constant boxes; drop "
                          f"{NAME} from --solvers")
+    if not system.has_box_inputs:
+        raise UsageError(f"--solvers {NAME}: {system.name} draws an input from a ball, and this "
+                         f"adapter passes hj_reachability boxes only; drop {NAME} from --solvers")
     if spec_entry(system).get("spec", "") is None:
         raise UsageError(f"--solvers {NAME}: {system.name} was handed over in Python, and the "
                          f"{NAME} worker process re-creates its system by name; give it as "
