@@ -29,7 +29,10 @@ What a system needs (:class:`reachbench.core.systems.AbstractSystem`):
 * for control-affine dynamics (subclass :class:`ControlAffineSystem`):
   ``drift``, ``control_matrix`` and ``disturbance_matrix``, one row per state axis,
   with a plain ``0.0`` for an entry that is always zero. The Hamiltonian, optimal
-  inputs and dissipation bounds follow from them.
+  inputs and dissipation bounds follow from them. A player whose inputs lie in a disc
+  or ball (a thrust vector) returns ``Ball(centre, radius)`` from ``control_set`` (or
+  ``disturbance_set``) and that ball's bounding box, ``self.control_set.box``, from
+  ``control_box``.
 
 The cache key of a run includes this file's contents: editing it recomputes.
 """
