@@ -234,6 +234,15 @@ def test_the_hull_must_contain_the_ball(source):
     assert len(fails) == 1 and "must contain the bounding box" in fails[0]
 
 
+def test_state_dependent_bounds_beside_a_ball_are_refused(source):
+    class Bounded(_system(source, "DiscReach").__class__):
+        def control_bounds(self, x, xp):
+            return (-0.5, -0.5), (0.5, 0.5)
+
+    fails = CHECKS["structure"](Bounded())
+    assert len(fails) == 1 and "control_bounds is overridden" in fails[0]
+
+
 def test_relative_tolerance_admits_rounding_of_large_terms(source):
     """H summed another way differs from p . f by rounding relative to the terms involved,
     which a fixed tolerance of 1e-10 (1 + |H|) refuses where H nearly cancels; a real

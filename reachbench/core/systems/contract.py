@@ -34,7 +34,7 @@ from typing import Any
 
 import numpy as np
 
-from reachbench.core.systems.base import MODES, AbstractSystem, Box
+from reachbench.core.systems.base import MODES, AbstractSystem, Box, ControlAffineSystem
 from reachbench.core.systems.input_bounds import Ball, ball_draws
 
 #: Vertices of an input box are enumerated up to this dimension (2**6 = 64 of them).
@@ -83,6 +83,11 @@ def check_structure(system: AbstractSystem) -> list[str]:
                     or any(a < b for a, b in zip(box.hi, hull.hi)):
                 out.append(f"{which}_box {box} must contain the bounding box {hull} of "
                            f"{which}_set {own} (return self.{which}_set.box)")
+            own_bounds = getattr(type(system), f"{which}_bounds", None)
+            if own_bounds is not None and own_bounds is not getattr(ControlAffineSystem,
+                                                                    f"{which}_bounds"):
+                out.append(f"{which}_bounds is overridden, but {which}_set is a Ball, "
+                           "which does not read it (a ball does not depend on the state)")
         elif not isinstance(own, Box):
             out.append(f"{which}_set must be a Box or a Ball, got {type(own).__name__}")
     if system.mode not in MODES:
