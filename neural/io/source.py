@@ -15,7 +15,7 @@ from __future__ import annotations
 import hashlib
 import os
 from collections import OrderedDict
-from collections.abc import Callable, Mapping
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any, NamedTuple
 
@@ -58,8 +58,7 @@ class ModelSource:
         self.kind = "memory" if foreign else "deepreach-run" if run is not None else "file"
         self._last: tuple | None = None
 
-    def load(self, system, problem: str | None, *, fmt: str = "native", norm=None,
-             flags: Mapping[str, Any] | None = None) -> Loaded:
+    def load(self, system, problem: str | None, *, fmt: str = "native", card=None) -> Loaded:
         """The model on ``system``, its boundary condition checked; loaded once per system.
 
         Parameters
@@ -70,10 +69,8 @@ class ModelSource:
             ``--problem`` (``None``: the model's own, or the system's default).
         fmt : str
             ``native`` or ``deepreach``, for a ``file``.
-        norm : DeepReachNormalisation, optional
-            The ``--deepreach-*`` constants of a DeepReach file.
-        flags : mapping, optional
-            ``--deepreach-*`` values by name, each checked against a run folder.
+        card : ModelCard, optional
+            ``--card``: the model card of a DeepReach file (:mod:`neural.io.card`).
 
         Raises
         ------
@@ -83,27 +80,28 @@ class ModelSource:
         """
         from ..boundary_check import boundary_check
 
-        key = (problem, fmt, norm, tuple(sorted((flags or {}).items())))
+        key = (problem, fmt, card)
         if self._last is not None and self._last[0] is system and self._last[1] == key:
             return self._last[2]
-        model = self._build(system, problem, fmt, norm, flags)
+        model = self._build(system, problem, fmt, card)
         loaded = Loaded(model, boundary_check(model).refuse_if_gross(
             f"--checkpoint {self.checkpoint}"))
         self._last = (system, key, loaded)
         return loaded
 
-    def _build(self, system, problem, fmt, norm, flags):
-        from .deepreach.weights import DeepReachNormalisation, build_run_model, load_deepreach
+    def _build(self, system, problem, fmt, card):
+        from .card import load_deepreach, model_from_card
+        from .deepreach.weights import build_run_model
         from .native import load_native
 
         if self._foreign is not None:
             return self._foreign(system, problem or system.default_problem)
         if self.run is not None:
-            self.run.check_flags(flags)
             return build_run_model(self.run, system, problem)
+        if card is not None:
+            return model_from_card(card, system, problem, weights=self.checkpoint)
         if fmt == "deepreach":
-            return load_deepreach(self.checkpoint, system, problem or system.default_problem,
-                                  norm or DeepReachNormalisation())
+            return load_deepreach(self.checkpoint, system, problem or system.default_problem)
         return load_native(self.checkpoint, system, problem)
 
 

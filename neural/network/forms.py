@@ -37,7 +37,9 @@ class ModelSpec:
     when given, replace the domain-derived input encoding by DeepReach's own: every
     axis enters as ``(x - mean) / scale`` (periodic axes wrapped first), time as
     ``tau / time_scale`` -- the normalisation of a DeepReach dynamics class, which
-    does not follow the domain.
+    does not follow the domain. ``input_channels`` (with them), a model card's channel
+    list: ``t``, an axis name, ``sin(AXIS)``, ``cos(AXIS)`` or ``0``
+    (:func:`reachbench.core.card.parse_channel`); ``None``: ``(t, every axis)``.
     """
 
     width: int
@@ -52,6 +54,7 @@ class ModelSpec:
     time_scale: float = 1.0
     input_mean: Any = None
     input_scale: Any = None
+    input_channels: Any = None
 
     def __post_init__(self) -> None:
         names = layer_activations(self.activation, self.depth)
@@ -64,6 +67,10 @@ class ModelSpec:
             value = getattr(self, name)
             if value is not None:
                 object.__setattr__(self, name, tuple(float(v) for v in value))
+        if self.input_channels is not None:
+            if self.input_mean is None:
+                raise ValueError("input_channels needs input_mean and input_scale")
+            object.__setattr__(self, "input_channels", tuple(map(str, self.input_channels)))
 
     @classmethod
     def from_config(cls, config, time_scale: float) -> "ModelSpec":
@@ -82,8 +89,10 @@ class FixedEncoding(nn.Module):
     model holds its network's weights only.
     """
 
-    def __init__(self, periodic, lo, hi, mean, scale, time_scale: float) -> None:
+    def __init__(self, periodic, lo, hi, mean, scale, time_scale: float,
+                 channels: tuple[tuple[str, int], ...] | None = None) -> None:
         super().__init__()
+        self.channels = channels
         if not (len(mean) == len(scale) == len(periodic)):
             raise ValueError(f"input_mean/input_scale have {len(mean)}/{len(scale)} entries, "
                              f"the state {len(periodic)}")
@@ -99,11 +108,18 @@ class FixedEncoding(nn.Module):
     def for_system(cls, system, spec: ModelSpec) -> "FixedEncoding":
         dom = system.domain
         periodic = tuple(i in system.periodic_axes for i in range(system.state_dim))
-        return cls(periodic, dom.lo, dom.hi, spec.input_mean, spec.input_scale, spec.time_scale)
+        channels = None
+        if spec.input_channels is not None:
+            from reachbench.core.card import parse_channel
+
+            channels = tuple(parse_channel(c, tuple(system.axis_names))
+                             for c in spec.input_channels)
+        return cls(periodic, dom.lo, dom.hi, spec.input_mean, spec.input_scale, spec.time_scale,
+                   channels)
 
     @property
     def n_features(self) -> int:
-        return 1 + len(self.periodic)
+        return 1 + len(self.periodic) if self.channels is None else len(self.channels)
 
     def forward(self, x: torch.Tensor, tau: torch.Tensor) -> torch.Tensor:
         cols = []
@@ -113,7 +129,13 @@ class FixedEncoding(nn.Module):
                 c = self.lo[i] + torch.remainder(c - self.lo[i], self.hi[i] - self.lo[i])
             cols.append(c)
         z = (torch.stack(cols, dim=-1) - self.mean.to(x.dtype)) / self.scale.to(x.dtype)
-        return torch.cat([(tau / self.time_scale).unsqueeze(-1), z], dim=-1)
+        t = tau / self.time_scale
+        if self.channels is None:
+            return torch.cat([t.unsqueeze(-1), z], dim=-1)
+        # sin/cos of the raw state (a user's coord_to_input), axes normalised as above
+        pick = {"t": lambda i: t, "0": lambda i: torch.zeros_like(t), "x": lambda i: z[..., i],
+                "sin": lambda i: torch.sin(x[..., i]), "cos": lambda i: torch.cos(x[..., i])}
+        return torch.stack([pick[kind](i) for kind, i in self.channels], dim=-1)
 
 
 class ValueModel(nn.Module):

@@ -4,7 +4,8 @@ Exit codes: 0 success, 1 a check failed, 2 bad input (one line on stderr), 3 a
 computation diverged. Heavy packages (numba, torch) are imported only by the
 commands that need them, so ``reachbench --help`` answers at once. The commands live
 in :mod:`~reachbench.cli.run` (run, verify), :mod:`~reachbench.cli.systems` (list,
-check-system, warmup) and :mod:`~reachbench.cli.folders` (report, compare, check).
+check-system, warmup), :mod:`~reachbench.cli.folders` (report, compare, check) and
+:mod:`~reachbench.cli.card` (card).
 """
 
 from __future__ import annotations
@@ -25,7 +26,7 @@ class _Parser(argparse.ArgumentParser):
 
 def build_parser() -> argparse.ArgumentParser:
     """The parser of ``reachbench`` and all its commands (imports nothing heavy)."""
-    from reachbench.cli import folders, run, systems
+    from reachbench.cli import card, folders, run, systems
     from reachbench.sweeps.command import add_parser as add_sweep
 
     parser = _Parser(
@@ -42,6 +43,7 @@ def build_parser() -> argparse.ArgumentParser:
     systems.add_check_system(sub)
     add_sweep(sub)
     folders.add_parsers(sub)
+    card.add_parser(sub)
     return parser
 
 
@@ -91,10 +93,10 @@ def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     _configure_logging(args.verbose, args.quiet)
-    from reachbench.cli import folders, run, systems
+    from reachbench.cli import card, folders, run, systems
 
     handlers = {"run": run.cmd_run, "verify": run.cmd_run, "sweep": cmd_sweep,
-                **systems.HANDLERS, **folders.HANDLERS}
+                **systems.HANDLERS, **folders.HANDLERS, **card.HANDLERS}
     try:
         return handlers[args.command](args)
     except ReachbenchError as exc:

@@ -14,11 +14,13 @@ from pathlib import Path
 from typing import Any
 
 from reachbench.core.errors import UsageError
-from reachbench.harness.options import DEFAULT_OPTIONS, OPTIONS, PROFILES, Option, seed
+from reachbench.harness.options import (DEFAULT_OPTIONS, OPTIONS, PROFILES, REMOVED, Option,
+                                        removed_hint, seed)
 
 EPILOG_VERIFY = """examples:
   reachbench verify ../shared/models/deepreach-verification/dubins3dexpertavoidtube
   reachbench verify RUN_DIR --checkpoint-epoch 4000 --grid 51
+  reachbench verify --card my_model.toml     (a model outside a run folder: `reachbench card`)
 """
 
 EPILOG_RUN = """examples:
@@ -39,9 +41,9 @@ def add_run(sub, verify: bool = False) -> None:
                         "(--solvers neural with the system's bound or projection where no "
                         "grid fits). Takes every option of `run`.",
             epilog=EPILOG_VERIFY, formatter_class=_Help)
-        p.add_argument("run_dir", type=Path, metavar="RUN_DIR",
+        p.add_argument("run_dir", type=Path, metavar="RUN_DIR", nargs="?",
                        help="a DeepReach run folder (orig_opt.pickle, training/checkpoints/), "
-                            "or a .pth file in its training/checkpoints")
+                            "or a .pth file in its training/checkpoints; none with --card")
     else:
         p = sub.add_parser(
             "run", help="solve a system with one or more solvers and write a run folder",
@@ -65,6 +67,9 @@ def add_run(sub, verify: bool = False) -> None:
             option.cli_flag, dest=option.name if option.name != "neural_overrides" else "neural_set",
             default=[] if option.action == "append" else None, help=option.help, **kwargs)
         action.option = option  # the help formatter shows its default from the table
+    for name in REMOVED:  # hidden: refused with the card key to use, not as "unrecognized"
+        p.add_argument("--" + name.replace("_", "-"), dest=f"removed_{name}",
+                       help=argparse.SUPPRESS)
 
 
 def _resolve(ref: str) -> Any:
@@ -136,8 +141,18 @@ def request_from_args(args):
     from reachbench.harness.options import STORED
     from reachbench.harness.request import build_request, parse_overrides
 
+    for name in REMOVED:
+        if getattr(args, f"removed_{name}", None) is not None:
+            raise UsageError(removed_hint(name))
     run_dir = getattr(args, "run_dir", None)
-    checkpoint = run_dir if run_dir is not None else args.checkpoint
+    card = hasattr(args, "run_dir") and args.card is not None
+    if hasattr(args, "run_dir") and run_dir is None and not card:
+        raise UsageError("reachbench verify: give RUN_DIR (a DeepReach run folder) or --card "
+                         "CARD.toml (a model outside one)")
+    if run_dir is not None and card:
+        raise UsageError(f"reachbench verify {run_dir} --card {args.card}: a run folder "
+                         "describes its model itself; drop --card (or RUN_DIR)")
+    checkpoint = run_dir if run_dir is not None else getattr(args, "checkpoint", None)
     options = {name: getattr(args, name) for name in STORED if hasattr(args, name)}
     options["checkpoint"] = str(checkpoint) if checkpoint else None
     options["neural_overrides"] = parse_overrides(args.neural_set, "--neural-set")
@@ -148,9 +163,10 @@ def request_from_args(args):
     if run_dir is not None and not run_dir.exists():
         missing = (f"reachbench verify {run_dir}: does not exist; give a DeepReach run folder "
                    "(with orig_opt.pickle) or a .pth in its training/checkpoints")
-    solvers = args.solvers if args.solvers is not None or run_dir is not None else next(
+    solvers = args.solvers if args.solvers is not None or hasattr(args, "run_dir") else next(
         o.default for o in OPTIONS if o.name == "solvers" and "run" in o.commands)
-    return build_request(None if run_dir is not None else args.system, solvers, args.grid,
+    system = None if hasattr(args, "run_dir") else args.system
+    return build_request(system, solvers, args.grid,
                          args.times, parameters=parse_overrides(args.set, "--set"),
                          horizon=args.horizon, out=args.out, results=args.results,
                          options=options, use_cache=not args.no_cache,

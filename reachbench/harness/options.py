@@ -8,13 +8,13 @@ line, :func:`reachbench.verify` and :meth:`RunSpec.build` all check values throu
 :func:`coerce` and :func:`check_options`, so each door refuses a bad value with the
 same line.
 
-A default decided at run time by the module that uses it (the rollouts' ``dt``, a
-DeepReach checkpoint's constants) is not copied here: ``owner`` names that constant as
+A default decided at run time by the module that uses it (the rollouts' ``dt``, the
+grid solver's step limit) is not copied here: ``owner`` names that constant as
 ``"module:attribute.path"`` and the help shows it from there (the command line resolves
 it, since those modules sit above this layer or import torch). ``profiles`` names a
 ``{profile: {field: value}}`` table whose entries change it per training profile.
 
-This module is longer than most (about 390 lines): the table is one row per option and
+This module is longer than most (about 395 lines): the table is one row per option and
 splitting it would give the options two owners again.
 """
 
@@ -138,7 +138,13 @@ class Option:
 
 G, N, E, R = ("grid solver", "neural solver", "reference and evaluation set",
               "rollout verification (the comparison after the solvers)")
-DEEPREACH = "neural:DeepReachNormalisation."
+#: The flags a model card replaced, and the card key that says it now.
+REMOVED: Mapping[str, str] = MappingProxyType({
+    "deepreach_angle_alpha": "normalisation.angle_alpha (or state_mean and state_var)",
+    "deepreach_value_scale": "normalisation.value_var and value_normto (scale = var / normto)",
+    "deepreach_value_offset": "normalisation.value_mean",
+    "deepreach_tmin": "normalisation.tmin", "deepreach_tmax": "normalisation.tmax",
+    "deepreach_form": "normalisation.form"})
 OPTIONS: tuple[Option, ...] = (
     Option("solvers", "comma-separated solvers, e.g. grid,neural", parse=str, default="grid",
            stored=False, commands=("run",)),
@@ -202,18 +208,10 @@ OPTIONS: tuple[Option, ...] = (
     Option("neural_overrides", "override a training setting of the profile (repeatable), e.g. "
            "--neural-set steps=5000", N, default=MappingProxyType({}), action="append",
            metavar="NAME=VALUE", flag="--neural-set"),
-    Option("deepreach_angle_alpha", "DeepReach checkpoint: headings enter as angle/(A*pi)", N,
-           float, owner=DEEPREACH + "angle_alpha", metavar="A"),
-    Option("deepreach_value_scale", "DeepReach checkpoint: V = S*out + offset "
-           "(value_var/value_normto)", N, float, owner=DEEPREACH + "value_scale", metavar="S"),
-    Option("deepreach_value_offset", "DeepReach checkpoint: value_mean", N, float,
-           owner=DEEPREACH + "value_offset", metavar="O"),
-    Option("deepreach_tmin", "DeepReach checkpoint: start of its time range", N, float,
-           owner=DEEPREACH + "tmin", metavar="T"),
-    Option("deepreach_tmax", "DeepReach checkpoint: end of its time range (tMax)", N, float,
-           owner=DEEPREACH + "tmax", metavar="T"),
-    Option("deepreach_form", "DeepReach checkpoint: value form, vanilla (master) or exact "
-           "(V = l + S*t*out)", N, str, owner=DEEPREACH + "form", choices=("vanilla", "exact")),
+    Option("card", "a model card (TOML): the system, the network and its normalisation in one "
+           "file, for a model outside a run folder (`reachbench card RUN_DIR` prints a "
+           "folder's); its weights file is the model unless --checkpoint names one", N,
+           text="none", metavar="CARD.toml"),
     # reference and evaluation set
     Option("reference", "what the solvers are scored against: a solver of the run (exact: "
            "grid, hj, neural), a projection of the system (collision6d: air3d-projection), a "
@@ -361,6 +359,9 @@ def check_options(options: Mapping[str, Any], system=None, text: bool = True) ->
     UsageError
         For an unknown option or the first bad value.
     """
+    for name in options:
+        if name in REMOVED:
+            raise UsageError(removed_hint(name))
     unknown = sorted(set(options) - set(STORED))
     if unknown:
         raise UsageError(f"unknown run option {unknown[0]!r}; valid: {', '.join(STORED)}")
@@ -374,6 +375,13 @@ def check_options(options: Mapping[str, Any], system=None, text: bool = True) ->
             option.check(value, system)
         out[name] = value
     return out
+
+
+def removed_hint(name: str) -> str:
+    """The one line for a flag a model card replaced (``name``: its option name)."""
+    flag = "--" + name.replace("_", "-")
+    return (f"{flag} is gone: describe the model in a card (--card CARD.toml) with "
+            f"{REMOVED[name]}; `reachbench card RUN_DIR` prints one to start from")
 
 
 def check_field(name: str, value: Any) -> Any:

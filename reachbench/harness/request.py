@@ -87,6 +87,41 @@ def resolve_system(system: Any, parameters: Mapping[str, Any] | None = None,
     return make_system(system, overrides)
 
 
+def with_card(options: Mapping[str, Any], system: Any, parameters: Mapping[str, Any]):
+    """``(card, system, parameters, options)`` of a run with ``--card``: the card's system
+    and parameters, ``--checkpoint`` its weights file unless given.
+
+    Raises
+    ------
+    UsageError
+        One line: a bad card (:func:`reachbench.core.card.read_card`), another system than
+        the card's, a ``--set`` of a parameter the card sets, a run folder beside the card,
+        no weights file.
+    """
+    from reachbench.core.card import read_card
+
+    card = read_card(options["card"])
+    where = card.where
+    name = system if isinstance(system, str) or system is None else getattr(system, "name", None)
+    if name is not None and name != card.system:
+        raise UsageError(f"{where}: describes a model of system {card.system!r}, not {name!r}; "
+                         "drop the system (the card names it) or fix the card's system key")
+    both = sorted(set(parameters) & set(card.parameters))
+    if both:
+        raise UsageError(f"--set {both[0]}: the card sets it ({both[0]} = "
+                         f"{card.parameters[both[0]]!r} in [parameters]); change it there")
+    checkpoint = options.get("checkpoint")
+    if checkpoint is not None and (Path(checkpoint) / "orig_opt.pickle").is_file():
+        raise UsageError(f"--checkpoint {checkpoint} is a DeepReach run folder, which describes "
+                         "its model itself; drop --card")
+    checkpoint = checkpoint or (str(card.weights) if card.weights is not None else None)
+    if checkpoint is None:
+        raise UsageError(f"{where}: names no weights file; add weights = \"FILE.pth\" "
+                         "(relative to the card) or pass --checkpoint FILE")
+    system = system if system is not None and not isinstance(system, str) else card.system
+    return card, system, {**card.parameters, **parameters}, {**options, "checkpoint": checkpoint}
+
+
 def build_request(system: Any, solvers: str | None = None,
                   grid: int | tuple[int, ...] | str | None = None, times: int | None = None, *, parameters: Mapping[str, Any] | None = None,
                   horizon: float | None = None, out: str | Path | None = None,
@@ -131,11 +166,16 @@ def build_request(system: Any, solvers: str | None = None,
     options = check_options(options or {})  # typed before the system is read (the epoch)
     overrides = dict(parameters or {})
     horizon = check_field("horizon", horizon)
+    solvers = check_field("solvers", solvers) if solvers is not None else None
+    card = None
+    if options.get("card"):  # read and checked before torch or any solve
+        card, system, overrides, options = with_card(options, system, overrides)
     if horizon is not None:
         overrides["horizon"] = horizon
-    solvers = check_field("solvers", solvers) if solvers is not None else None
     system = resolve_system(system, overrides, options.get("checkpoint"),
                             options.get("checkpoint_epoch"), missing)
+    if card is not None:
+        card.check_system(system)
     names = parse_solvers(solvers or ("grid,neural" if system.state_dim <= VERIFY_GRID_DIM
                                       else "neural"))
     results = check_results(default_results_dir() if results is None else results)

@@ -230,6 +230,7 @@ def _setup(manifest, ev) -> list[Any]:
         params = ", ".join(f"{k} {v}" for k, v in (record.get("parameters") or {}).items())
         rows.append([name, f"{kind}: {params}"])
     rows += _deepreach_run(manifest.get("deepreach_run"))
+    rows += _model_card(manifest.get("model_card"))
     if settings:
         rows.append(["rollouts", f"{settings.get('sampling')} sampling, Euler dt "
                                  f"{settings.get('dt')}, disturbance {settings.get('disturbance')},"
@@ -252,6 +253,20 @@ def _deepreach_run(run) -> list[list[str]]:
             ["dynamics class", f"{run.get('dynamics_class')} -> {run.get('system')}; "
                                + ", ".join(f"{k} {v}" for k, v in norm.items())],
             ["training options", ", ".join(f"{k} = {options[k]}" for k in sorted(options))]]
+
+
+def _model_card(card) -> list[list[str]]:
+    """Setup rows of the model card (``--card``, or the one a run folder implies): its top
+    level, then one row per table, as ``key = value`` pairs."""
+    if not card:
+        return []
+    def pairs(table):
+        return ", ".join(f"{k} = {v}" for k, v in table.items() if not isinstance(v, dict))
+
+    rows = [["model card", pairs(card)]]
+    rows += [[f"model card [{name}]", pairs(table)] for name, table in card.items()
+             if isinstance(table, dict)]
+    return rows
 
 
 REFERENCE_ERROR = ("reference_value_rms", "reference_band_rms", "reference_band_max",

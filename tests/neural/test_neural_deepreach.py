@@ -1,5 +1,6 @@
 """DeepReach checkpoints (master layout): synthetic state dicts, since none can be downloaded."""
 
+import dataclasses
 import math
 
 import numpy as np
@@ -7,6 +8,7 @@ import pytest
 import torch
 
 import neural
+from neural.io.card import AIR3D_CARD
 from neural.network.forms import ModelSpec, ValueModel
 from reachbench.core.errors import UsageError
 from reachbench.core.systems import make_system
@@ -72,15 +74,16 @@ def test_normalisation_options_change_the_model_as_documented(tmp_path):
     system = make_system("air3d")
     state = _deepreach_state(seed=1)
     torch.save({"model": state, "epoch": 7}, tmp_path / "ckpt.pth")  # training-style wrapper
-    norm = neural.DeepReachNormalisation(angle_alpha=1.0, value_scale=10.0, value_offset=0.0)
-    loaded = neural.load_deepreach(tmp_path / "ckpt.pth", system, norm=norm)
+    card = dataclasses.replace(AIR3D_CARD, angle_alpha=1.0, value_var=10.0, value_normto=1.0,
+                               value_mean=0.0)
+    loaded = neural.load_deepreach(tmp_path / "ckpt.pth", system, card=card)
     x, t = _points(seed=2)
     with torch.no_grad():
         np.testing.assert_allclose(loaded(x, t).numpy(),
                                    _by_hand(state, x, t, alpha=1.0, scale=10.0, offset=0.0).numpy(),
                                    atol=1e-5)
     exact = neural.load_deepreach(tmp_path / "ckpt.pth", system,
-                                  norm=neural.DeepReachNormalisation(form="exact"))
+                                  card=dataclasses.replace(AIR3D_CARD, form="exact"))
     with torch.no_grad():
         v0 = exact(x, torch.zeros_like(t))
     np.testing.assert_allclose(v0.numpy(), exact.boundary(x).numpy(), atol=1e-6)

@@ -96,8 +96,12 @@ def test_a_deepreach_checkpoint_runs_through_the_same_evaluation(tmp_path):
     torch.save(neural.to_deepreach_state_dict(model), tmp_path / "air3d_ckpt.pth")
     # untrained weights: the exact form meets the boundary condition that a loaded model is
     # checked against before the run (a vanilla one would be refused as grossly off)
+    card = tmp_path / "air3d.toml"  # DeepReach's Air3D constants in the exact form
+    card.write_text('system = "air3d"\n[network]\ndepth = 4\nwidth = 16\n[normalisation]\n'
+                    'angle_alpha = 1.2\nvalue_mean = 0.25\nvalue_var = 0.5\n'
+                    'value_normto = 0.02\nform = "exact"\ntmin = 0.0\ntmax = 1.1\n')
     ctx = _context(tmp_path, system="air3d", grid=9, checkpoint=str(tmp_path / "air3d_ckpt.pth"),
-                   checkpoint_format="deepreach", neural_overrides={}, deepreach_form="exact")
+                   checkpoint_format="deepreach", neural_overrides={}, card=str(card))
     runner.run(ctx)
     vf = ValueFunction.load(ctx.staging / "neural" / "value.npz")
     assert vf.values.shape == (2, 9, 9, 9) and np.isfinite(vf.values).all()  # T/2 and T
@@ -165,6 +169,7 @@ def test_cache_key_covers_exactly_the_training_modules():
                for p in package.rglob("*.py") if p.name != "__init__.py"}
     assert set(TRAINING_MODULES) <= modules
     weights_free = {"inference", "io.native", "io.checkpoint", "io.deepreach.weights", "device",
+                    "io.card",
                     "io.deepreach.folder", "io.deepreach.classes", "io.match", "io.source",
                     "io.deepreach.safe_pickle", "boundary_check"}
     assert modules - set(TRAINING_MODULES) == weights_free

@@ -37,8 +37,9 @@ def _refused(tmp_path, capsys, system, *args):
 
 
 @pytest.mark.parametrize("args,message", [
-    (["--deepreach-value-scale", "2"], "--deepreach-value-scale applies only to --checkpoint"),
-    (["--checkpoint", "m.pt", "--deepreach-tmax", "2"], "--deepreach-tmax applies only to"),
+    (["--deepreach-value-scale", "2"], "--deepreach-value-scale is gone: describe the model in "
+                                       "a card (--card CARD.toml) with normalisation.value_var"),
+    (["--checkpoint", "m.pt", "--deepreach-tmax", "2"], "with normalisation.tmax"),
     (["--neural-set", "steps=inf"], "--neural-set steps='inf': steps takes a finite integer"),
     (["--neural-set", "points=nan"], "points takes a finite integer"),
     (["--neural-set", "lr=inf"], "lr=inf: must be positive and finite"),
@@ -64,16 +65,33 @@ def test_seeds_are_checked_against_what_torch_and_numpy_accept():
     assert runner.cache_spec(request, runner.training_config(request.options))["seed"] == 2**63 - 1
 
 
-@pytest.mark.parametrize("args,message", [
-    (["--deepreach-angle-alpha", "0"], "--deepreach-angle-alpha 0.0: must be positive"),
-    (["--deepreach-value-scale", "nan"], "--deepreach-value-scale nan: must be a finite number"),
-    (["--deepreach-value-scale", "-25"], "--deepreach-value-scale -25.0: must be positive"),
-    (["--deepreach-value-offset", "inf"], "--deepreach-value-offset inf: must be a finite"),
-    (["--deepreach-tmin", "0", "--deepreach-tmax", "0"], "--deepreach-tmax 0.0: must exceed"),
+AIR3D_CARD = """system = "air3d"
+[network]
+depth = 2
+width = 8
+[normalisation]
+angle_alpha = 1.2
+value_mean = 0.25
+value_var = 0.5
+value_normto = 0.02
+form = "exact"
+tmin = 0.0
+tmax = 1.1
+"""
+
+
+@pytest.mark.parametrize("edit,message", [
+    (("angle_alpha = 1.2", "angle_alpha = 0"), "normalisation.angle_alpha = 0 must be positive"),
+    (("value_var = 0.5", "value_var = nan"), "normalisation.value_var = nan is not a finite"),
+    (("value_normto = 0.02", "value_normto = -25"), "value_normto = -25 must be positive"),
+    (("value_mean = 0.25", "value_mean = inf"), "normalisation.value_mean = inf is not a finite"),
+    (("tmax = 1.1", "tmax = 0"), "normalisation.tmax = 0 must exceed tmin = 0.0"),
 ])
-def test_bad_deepreach_constants(tmp_path, capsys, deepreach_file, args, message):
-    err = _refused(tmp_path, capsys, "air3d", "--checkpoint", deepreach_file,
-                   "--checkpoint-format", "deepreach", *args)
+def test_bad_deepreach_constants(tmp_path, capsys, deepreach_file, edit, message):
+    card = tmp_path / "card.toml"
+    card.write_text(AIR3D_CARD.replace(*edit))
+    err = _refused(tmp_path, capsys, "air3d", "--checkpoint", deepreach_file, "--card",
+                   str(card))
     assert message in err
 
 

@@ -157,9 +157,13 @@ def test_a_flag_or_set_that_contradicts_the_folder_names_both_values(tmp_path, c
     code = main(["run", "dubins3d", "--solvers", "neural", "--checkpoint", str(run),
                  "--set", "velocity=0.8", *common])
     _refused(capsys, code, "0.8", "0.6")
+    card = tmp_path / "card.toml"
+    assert main(["card", str(run), "--out", str(card)]) == 0
+    card.write_text(card.read_text().replace("3.7699111843077517", "3.141592653589793"))
     code = main(["run", "dubins3d", "--solvers", "neural", "--checkpoint", str(run),
-                 "--deepreach-angle-alpha", "1.0", *common])
-    _refused(capsys, code, "--deepreach-angle-alpha 1.0", "1.2")
+                 "--card", str(card), *common])
+    _refused(capsys, code, "is a DeepReach run folder, which describes its model itself",
+             "drop --card")
     code = main(["run", "air3d", "--solvers", "neural", "--checkpoint", str(run), *common])
     _refused(capsys, code, "Dubins3D")
     assert not (tmp_path / "out").exists()

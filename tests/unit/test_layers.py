@@ -17,7 +17,8 @@ ROOT = Path(__file__).resolve().parents[2]
 PACKAGES = ("reachbench", "gridsolver", "neural")
 #: The application layer: the command line and the one module that wires the stages.
 TOP = {"reachbench", "reachbench.cli", "reachbench.cli.run", "reachbench.cli.folders",
-       "reachbench.cli.systems", "reachbench.cli.__main__", "reachbench.pipeline", "reachbench.api"}
+       "reachbench.cli.systems", "reachbench.cli.card", "reachbench.cli.__main__",
+       "reachbench.pipeline", "reachbench.api"}
 LAYERS = {"reachbench.core": 0, "gridsolver": 1, "neural": 1, "reachbench.harness": 2,
           "reachbench.evaluation": 3, "reachbench.reporting": 4, "reachbench.sweeps": 5}
 SOLVER_RUNNERS = {"gridsolver": "reachbench.harness.runners.grid",

@@ -67,6 +67,8 @@ OPTIONS = {
     "--projection": st.sampled_from(["auto", "on", "off", "maybe"]),
     "--neural-set": st.sampled_from(["steps=3", "width=8", "steps=inf", "width=0", "lr=nan",
                                      "bogus=1", "activation=é", "steps=-1", "points=1e30"]),
+    "--card": st.sampled_from(["missing.toml", "file.txt", "garbage.pt", "mine", ""]),
+    # flags a model card replaced: hidden, and refused with the card key to use
     "--deepreach-angle-alpha": _small("1.2"),
     "--deepreach-value-scale": _small("25"),
     "--deepreach-value-offset": _small("0.25"),
@@ -149,8 +151,8 @@ def _stand_ins(monkeypatch):
     def neural_run(ctx):
         opts = ctx.request.options
         _late(neural_runner.training_config, opts)
-        if opts.get("checkpoint_format") == "deepreach":
-            _late(neural_runner.deepreach_normalisation, opts)
+        if opts.get("card"):
+            _late(neural_runner.model_card, opts)
         (ctx.solver_dir("neural") / "value.txt").write_text("stand-in")
         ctx.add_metric("neural", "training_time", 0.0, "s")
 

@@ -175,7 +175,7 @@ def dynamics_class(opts: Mapping[str, Any], where: str) -> DynamicsClass:
         raise UsageError(f"{where}: the options name no dynamics_class; reachbench reads the run "
                          "folders of DeepReach's public_release code (orig_opt.pickle with "
                          "dynamics_class); for an older file pass --checkpoint FILE.pth with "
-                         "--checkpoint-format deepreach and the --deepreach-* flags")
+                         "--checkpoint-format deepreach and --card CARD.toml")
     if name not in CLASSES:
         raise UsageError(f"{where}: dynamics_class {name!r} has no reachbench system (known: "
                          f"{', '.join(sorted(CLASSES))}); give the system yourself as "

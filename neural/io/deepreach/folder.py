@@ -21,7 +21,6 @@ import os
 import re
 from dataclasses import dataclass
 from pathlib import Path
-from collections.abc import Mapping
 from typing import Any, NamedTuple
 
 from reachbench.core.errors import UsageError
@@ -131,24 +130,6 @@ class RunFolder:
                 "angle_alpha_factor": self.dynamics.option(self.options, "angle_alpha_factor",
                                                            self.where)}
 
-    def deepreach_flags(self) -> dict[str, Any]:
-        """What each ``--deepreach-*`` flag would have to be (to refuse contradictions)."""
-        norm, (tmin, tmax) = self.normalisation(), self.time_range()
-        return {"angle_alpha": norm["angle_alpha_factor"],
-                "value_scale": norm["value_var"] / norm["value_normto"],
-                "value_offset": norm["value_mean"], "tmin": tmin, "tmax": tmax,
-                "form": self.form()}
-
-    def check_flags(self, flags: Mapping[str, Any] | None) -> None:
-        """Refuse a ``--deepreach-*`` value (``flags``: name -> value or ``None``) that
-        contradicts the folder, naming both values; agreeing ones are harmless."""
-        folder = self.deepreach_flags()
-        for key, given in (flags or {}).items():
-            if given is not None and not _same(given, folder[key]):
-                raise UsageError(f"--deepreach-{key.replace('_', '-')} {given!r} contradicts "
-                                 f"the run folder ({folder[key]!r} from {self.root.name}/"
-                                 f"{OPTIONS_FILE}); drop the flag")
-
     def check_system(self, system) -> None:
         """Refuse a system other than the folder's, or the folder's with other parameters."""
         check_same_system(system, self.system_name, self.overrides, self.where,
@@ -168,12 +149,6 @@ class RunFolder:
         return {"run_folder": str(self.root), "checkpoint_file": str(self.checkpoint),
                 "dynamics_class": self.dynamics.name, "system": self.system_name,
                 "normalisation": self.normalisation(), "training_options": dict(self.options)}
-
-
-def _same(a: Any, b: Any) -> bool:
-    if isinstance(a, str) or isinstance(b, str):
-        return a == b
-    return abs(float(a) - float(b)) <= 1e-9 * max(1.0, abs(float(b)))
 
 
 def read_run_folder(path: str | os.PathLike, epoch: int | None = None) -> RunFolder:
@@ -264,8 +239,7 @@ class LoadedRun(NamedTuple):
 
 
 def load_run_folder(path: str | os.PathLike, epoch: int | None = None, *, system=None,
-                    problem: str | None = None,
-                    flags: Mapping[str, Any] | None = None) -> LoadedRun:
+                    problem: str | None = None) -> LoadedRun:
     """Load a DeepReach run folder as a :class:`~neural.network.forms.ValueModel`.
 
     Parameters
@@ -283,10 +257,6 @@ def load_run_folder(path: str | os.PathLike, epoch: int | None = None, *, system
         naming both values.
     problem : str, optional
         Must match the folder's (``minWith``: ``target`` -> ``brt``) when given.
-    flags : mapping, optional
-        ``--deepreach-*`` values by name (``angle_alpha``, ``value_scale``,
-        ``value_offset``, ``tmin``, ``tmax``, ``form``; ``None``: not given): each given
-        one must agree with the folder.
 
     Returns
     -------
@@ -305,6 +275,5 @@ def load_run_folder(path: str | os.PathLike, epoch: int | None = None, *, system
     from .weights import build_run_model
 
     run = read_run_folder(path, epoch)
-    run.check_flags(flags)
     model = build_run_model(run, system, problem)
     return LoadedRun(run.system_name, dict(run.overrides), model, dict(run.options))

@@ -10,19 +10,17 @@ with the domain's half-widths, ``time_scale = 1`` and the matching value form, s
 a DeepReach model becomes an ordinary :class:`ValueModel` and goes through the same
 evaluation as a model trained here.
 
-:func:`model_from_state` is the one builder: :func:`load_deepreach` (a file with the
-``--deepreach-*`` constants) and :func:`build_run_model` (a run folder, its options read
-by :mod:`neural.io.deepreach.folder`) hand it their constants. Every check happens
+:func:`model_from_state` is the one builder: :func:`neural.io.card.load_deepreach`
+(a file, with a model card's constants) and :func:`build_run_model` (a run folder, its
+options read by :mod:`neural.io.deepreach.folder`) hand it their constants. Every check happens
 before any solve: the system must be the folder's, the state dict must have the shape
 the options say, and the horizon must lie in the trained time range.
 """
 
 from __future__ import annotations
 
-import math
 import os
 import re
-from dataclasses import dataclass
 from typing import Any
 
 import torch
@@ -33,55 +31,6 @@ from ..checkpoint import read_state_dict
 from ...network.forms import ModelSpec, ValueModel
 
 _KEY = re.compile(r"^net\.net\.(\d+)\.0\.(weight|bias)$")
-
-
-@dataclass(frozen=True)
-class DeepReachNormalisation:
-    """DeepReach's normalisation constants (defaults: its Air3D experiment).
-
-    Attributes
-    ----------
-    angle_alpha : float
-        Periodic axes enter as ``angle / (alpha * pi)`` (``angle_alpha``, 1.2).
-    value_scale, value_offset : float
-        ``value_var / value_normto = 0.5 / 0.02 = 25`` and ``value_mean = 0.25``.
-    tmin, tmax : float
-        The time range the model was trained on (``--tMin 0 --tMax 1.1``).
-    form : str
-        ``vanilla`` (master) or ``exact``.
-
-    Raises
-    ------
-    UsageError
-        Naming the ``--deepreach-*`` flag of a value the model cannot use: a
-        non-finite number, ``angle_alpha`` or ``value_scale`` <= 0 (they divide or
-        scale the network's input and output), ``tmax <= tmin``, an unknown form.
-    """
-
-    angle_alpha: float = 1.2
-    value_scale: float = 25.0
-    value_offset: float = 0.25
-    tmin: float = 0.0
-    tmax: float = 1.1
-    form: str = "vanilla"
-
-    def __post_init__(self) -> None:
-        for name in ("angle_alpha", "value_scale", "value_offset", "tmin", "tmax"):
-            value = getattr(self, name)
-            if not (isinstance(value, (int, float)) and math.isfinite(value)):
-                raise UsageError(f"{_flag(name)} {value!r}: must be a finite number")
-        for name in ("angle_alpha", "value_scale"):
-            if getattr(self, name) <= 0:
-                raise UsageError(f"{_flag(name)} {getattr(self, name)!r}: must be positive")
-        if self.tmax <= self.tmin:
-            raise UsageError(f"--deepreach-tmax {self.tmax!r}: must exceed --deepreach-tmin "
-                             f"{self.tmin!r}")
-        if self.form not in ("vanilla", "exact"):
-            raise UsageError(f"--deepreach-form {self.form!r}: choose vanilla or exact")
-
-
-def _flag(name: str) -> str:
-    return "--deepreach-" + name.replace("_", "-")
 
 
 def _layers(state: dict[str, torch.Tensor], path) -> list[tuple[torch.Tensor, torch.Tensor]]:
@@ -105,15 +54,16 @@ def _layers(state: dict[str, torch.Tensor], path) -> list[tuple[torch.Tensor, to
             for i in range(len(indices))]
 
 
-def _check_shapes(layers, system, path) -> tuple[int, int]:
+def _check_shapes(layers, system, path, channels=None) -> tuple[int, int]:
     where = f"--checkpoint {path}: layer shapes do not fit"
     if len(layers) < 2:
         raise UsageError(f"{where}: {len(layers)} linear layer(s), need at least 2")
-    need = 1 + system.state_dim
+    channels = channels or ("t", *system.axis_names)
+    need = len(channels)
     w0 = layers[0][0]
     if w0.ndim != 2 or w0.shape[1] != need:
         raise UsageError(f"{where}: net.net.0.0.weight takes {tuple(w0.shape)[1:]} inputs but "
-                         f"{system.name} needs {need} (t, {', '.join(system.axis_names)})")
+                         f"{system.name} needs {need} ({', '.join(channels)})")
     width = w0.shape[0]
     for i, (w, b) in enumerate(layers):
         n_out = 1 if i == len(layers) - 1 else width
@@ -147,8 +97,8 @@ def model_from_state(path: str | os.PathLike, system, problem: str, *,
         The network the training options in ``file`` describe (``None``: unknown).
     **constants
         The :class:`ModelSpec` fields that differ per source: ``activation``, ``form``,
-        ``value_scale``, ``value_offset``, ``angle_alpha`` and optionally ``input_mean``
-        and ``input_scale``.
+        ``value_scale``, ``value_offset``, ``angle_alpha`` and optionally ``input_mean``,
+        ``input_scale`` and ``input_channels``.
 
     Raises
     ------
@@ -162,7 +112,7 @@ def model_from_state(path: str | os.PathLike, system, problem: str, *,
                          f"time range [{tmin:g}, {tmax:g}]; pass --horizon <= {tmax:g}"
                          f"{horizon_fix}")
     layers = _layers(read_state_dict(path), path)
-    width, depth = _check_shapes(layers, system, path)
+    width, depth = _check_shapes(layers, system, path, constants.get("input_channels"))
     if shape is not None:
         _check_options_shape(shape, width, depth, path)
     try:
@@ -182,35 +132,6 @@ def _check_options_shape(shape, width: int, depth: int, path) -> None:
         raise UsageError(f"--checkpoint {path}: the state dict is a {depth - 1}x{width} "
                          f"network (num_hl x num_nl), but {file} says num_hl={hidden}, "
                          f"num_nl={nodes}; it is not this run's model")
-
-
-def load_deepreach(path: str | os.PathLike, system, problem: str | None = None,
-                   norm: DeepReachNormalisation = DeepReachNormalisation()) -> ValueModel:
-    """Load a DeepReach ``master`` state dict as a :class:`ValueModel` of ``system``.
-
-    Parameters
-    ----------
-    path : path
-        A file saved by ``torch.save(model.state_dict())`` in DeepReach (a dict
-        holding it under ``"model"`` is accepted too). Loaded with ``weights_only``.
-    system : AbstractSystem
-        The system the model was trained for (its input size is checked).
-    problem : str, optional
-        ``brt`` (default: the system's), ``brs`` or ``brat``.
-    norm : DeepReachNormalisation
-        The normalisation constants of the training run.
-
-    Raises
-    ------
-    UsageError
-        For a file of another layout (naming the mismatch), or a horizon outside
-        the model's time range.
-    """
-    return model_from_state(path, system, problem or system.default_problem,
-                            time_range=(norm.tmin, norm.tmax), where="",
-                            horizon_fix=" or the model's --deepreach-tmax", activation="sine",
-                            form=norm.form, value_scale=norm.value_scale,
-                            value_offset=norm.value_offset, angle_alpha=norm.angle_alpha)
 
 
 def build_run_model(run, system=None, problem: str | None = None) -> ValueModel:

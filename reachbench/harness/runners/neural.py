@@ -31,8 +31,6 @@ from reachbench.harness.runners import foreign_model
 
 log = logging.getLogger(__name__)
 
-DEEPREACH_OPTIONS = ("angle_alpha", "value_scale", "value_offset", "tmin", "tmax", "form")
-
 
 def _problem(request) -> str:
     problem = request.options.get("problem") or request.system.default_problem
@@ -55,6 +53,8 @@ def checkpoint_format(options) -> str:
     fmt = options.get("checkpoint_format")
     if fmt:
         return fmt
+    if options.get("card"):  # a card describes a DeepReach state dict
+        return "deepreach"
     if options.get("checkpoint") and _source(options).run is not None:
         return "deepreach"
     return "native"
@@ -72,12 +72,24 @@ def _source(options):
     return resolve(ref, options.get("checkpoint_epoch"))
 
 
-def deepreach_normalisation(options):
-    """DeepReach's constants from ``options`` (``deepreach_*``), defaulting to its Air3D."""
-    from neural import DeepReachNormalisation
+def model_card(options):
+    """``--card`` read and checked (:func:`reachbench.core.card.read_card`), else ``None``."""
+    from reachbench.core.card import read_card
 
-    given = {k: options.get(f"deepreach_{k}") for k in DEEPREACH_OPTIONS}
-    return DeepReachNormalisation(**{k: v for k, v in given.items() if v is not None})
+    return read_card(options["card"]) if options.get("card") else None
+
+
+def run_folder_card(path, epoch=None, weights_base=None) -> dict[str, Any]:
+    """The card (TOML-ready tables) the DeepReach run folder ``path`` implies
+    (:func:`neural.io.card.card_of_run`; ``weights_base``: the card's folder)."""
+    from neural.io.card import card_of_run
+    from neural.io.deepreach.folder import find_run_folder
+    from neural.io.source import resolve
+
+    if find_run_folder(path) is None:
+        raise UsageError(f"reachbench card {path}: not a DeepReach run folder (no "
+                         "orig_opt.pickle); a card describes the model of one")
+    return card_of_run(resolve(path, epoch).run, weights_base)
 
 
 def validate_options(request) -> None:
@@ -102,10 +114,9 @@ def validate_options(request) -> None:
     if fmt not in ("native", "deepreach"):
         raise UsageError(f"--checkpoint-format {fmt!r}: choose native or deepreach")
     checkpoint = opts.get("checkpoint")
-    given = [k for k in DEEPREACH_OPTIONS if opts.get(f"deepreach_{k}") is not None]
-    if given and (checkpoint is None or fmt != "deepreach"):
-        raise UsageError(f"--deepreach-{given[0].replace('_', '-')} applies only to "
-                         "--checkpoint FILE --checkpoint-format deepreach; drop it")
+    if opts.get("card") and fmt != "deepreach":
+        raise UsageError(f"--checkpoint-format {fmt}: a card describes a DeepReach state dict; "
+                         "drop --checkpoint-format (or pass deepreach)")
     _check_run_folder_options(opts, fmt)
     if opts.get("resume") and not request.use_cache:
         raise UsageError("--resume continues a cached training run; it cannot be combined "
@@ -170,16 +181,11 @@ def _check_run_folder_options(opts, fmt: str) -> None:
 
 
 def _load(request):
-    """The ``--checkpoint`` model on the run's system and its boundary check (one load a run).
-
-    A ``--deepreach-*`` flag that contradicts a run folder is refused.
-    """
+    """The ``--checkpoint`` model on the run's system and its boundary check (one load a run),
+    read as ``--card`` describes it when one is given."""
     opts = request.options
-    source = _source(opts)
-    fmt = checkpoint_format(opts)
-    norm = deepreach_normalisation(opts) if source.kind == "file" and fmt == "deepreach" else None
-    flags = {k: opts.get(f"deepreach_{k}") for k in DEEPREACH_OPTIONS}
-    return source.load(request.system, opts.get("problem"), fmt=fmt, norm=norm, flags=flags)
+    return _source(opts).load(request.system, opts.get("problem"), fmt=checkpoint_format(opts),
+                              card=model_card(opts))
 
 
 def run_folder_system(checkpoint, epoch=None) -> tuple[str, dict[str, Any]] | None:
@@ -365,8 +371,15 @@ def run(ctx) -> None:
         ctx.note(f"neural: boundary condition V(x, 0) = l(x) on {check.samples} states: max "
                  f"error {check.max:.3g}, rms {check.rms:.3g} ({check.relative:.1%} of the range "
                  f"of l; a run stops above {GROSS:.0%})")
-        if _source(opts).run is not None:  # the training options, for the report
-            ctx.manifest["deepreach_run"] = _source(opts).run.summary()
+        run_folder = _source(opts).run
+        if run_folder is not None:  # the training options, for the report
+            from neural.io.card import card_of_run
+
+            ctx.manifest["deepreach_run"] = run_folder.summary()
+            ctx.manifest["model_card"] = card_of_run(run_folder)
+        elif opts.get("card"):
+            ctx.manifest["model_card"] = {**model_card(opts).to_dict(), "weights": str(
+                opts["checkpoint"]), "card_file": str(opts["card"])}
         hit = None
     else:
         config = training_config(opts, req.system)
