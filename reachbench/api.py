@@ -19,6 +19,8 @@ long flag names, ``rollout_samples=`` for ``--rollout-samples``) and runs the sa
 * a path: a native checkpoint (``model.pt``), a DeepReach checkpoint file or run
   folder -- exactly what ``--checkpoint`` takes (``system=None`` reads the system
   from a DeepReach run folder, like ``reachbench verify RUN_DIR``);
+* ``None`` with ``card="card.toml"``: the model card's weights file (a path with
+  ``card=`` is the weights the card describes; :mod:`reachbench.core.card`);
 * a ``torch.nn.Module`` called as ``model(t, x)`` with ``t`` the time-to-go of shape
   ``(N, 1)`` and ``x`` the states ``(N, n)``, returning ``V`` of shape ``(N,)`` or
   ``(N, 1)``; gradients by autograd;
@@ -159,8 +161,9 @@ def verify(model: Any, system: Any = None, reference: str | None = None, *,
 
     Parameters
     ----------
-    model : path, torch.nn.Module or callable
-        See the module's docstring for the calling convention and shapes.
+    model : path, torch.nn.Module, callable or None
+        See the module's docstring for the calling convention and shapes (``None``:
+        the weights of ``card=``).
     system : str, AbstractSystem or None
         A built-in name, a ``FILE.py:CLASS`` / ``MODULE:CLASS`` spec, an entry point
         name, or an instance; ``None`` reads it from a DeepReach run folder ``model``.
@@ -198,7 +201,9 @@ def verify(model: Any, system: Any = None, reference: str | None = None, *,
 
     if "checkpoint" in options:
         raise UsageError("checkpoint=: pass the checkpoint as the model argument")
-    checkpoint, ref = _checkpoint(model, fd_step)
+    # a card names its weights file: the model may then be left out (None)
+    checkpoint, ref = (None, None) if model is None and options.get("card") else \
+        _checkpoint(model, fd_step)
     try:
         names = (",".join(map(str, solvers)) if isinstance(solvers, (tuple, list))
                  else solvers)  # anything else is read as the text of --solvers

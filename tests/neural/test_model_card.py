@@ -210,7 +210,8 @@ def test_the_card_command_prints_and_refuses_to_overwrite(tmp_path, capsys):
 def _scores(folder: Path) -> pd.DataFrame:
     frame = pd.read_csv(folder / "metrics.csv")
     keep = ~frame["metric"].str.contains("time") & (frame["metric"] != "cache_hit")
-    return frame.loc[keep, ["solver", "metric", "tau", "disturbance", "value", "details"]].reset_index(drop=True)
+    columns = ["solver", "metric", "tau", "disturbance", "value", "details"]
+    return frame.loc[keep, columns].reset_index(drop=True)
 
 
 def _round_trip(tmp_path, run):
@@ -256,3 +257,20 @@ def test_a_card_without_weights_takes_the_checkpoint(tmp_path, capsys):
     assert main(["run", "dubins3d", "--solvers", "neural", "--card", str(card),
                  "--checkpoint", str(weights), "--rollout-samples", "0", *common]) == 0
     assert isinstance(read_card(card), ModelCard)
+
+
+def test_the_api_takes_a_card_as_the_command_line_does(tmp_path):
+    import reachbench
+
+    run = make_run(tmp_path / "run")
+    assert main(["card", str(run), "--out", str(tmp_path / "c.toml")]) == 0
+    result = reachbench.verify(None, card=str(tmp_path / "c.toml"), solvers="neural", grid=9,
+                               times=2, results=tmp_path / "r", out=tmp_path / "o",
+                               rollout_samples=0)
+    assert result.manifest["model_card"]["normalisation"]["form"] == "diff"
+    assert result.manifest["system"]["name"] == "dubins3d"
+    with pytest.raises(UsageError, match="normalisation.tmax = 0 must exceed"):
+        bad = tmp_path / "bad.toml"
+        bad.write_text((tmp_path / "c.toml").read_text().replace("tmax = 1.0", "tmax = 0"))
+        reachbench.verify(None, card=str(bad), out=tmp_path / "o2", results=tmp_path / "r")
+    assert not (tmp_path / "o2").exists()
