@@ -30,7 +30,7 @@ def _help(command: str) -> str:
 def test_every_default_in_help_comes_from_the_table(command):
     shown = _help(command)
     rows = [o for o in OPTIONS if o.cli_flag and command in o.commands]
-    assert len(rows) > 50
+    assert len(rows) >= 45  # the whole table (the six --deepreach-* rows gave way to --card)
     for option in rows:
         default = shown_default(option)
         if option.action is None:  # a value option always says what it defaults to
