@@ -36,6 +36,7 @@ as ``(x - centre) / half-width`` of the domain, a periodic one divided by ``alph
 
 Reading a card imports neither torch nor numba: every key is checked here (unknown keys
 are named with the nearest valid one), so that a bad card stops a run before any solve.
+About 310 lines: the schema, its checks and the TOML writer are one format, kept together.
 """
 
 from __future__ import annotations
