@@ -81,6 +81,7 @@ class NeuralValue(AbstractValueModel):
         self.batch_size = int(batch_size)
         self.grad_batch = int(grad_batch)
         self._fused = fused.supports(model)
+        self._own_derivatives = callable(getattr(model, "derivatives", None))
         param = next(model.parameters())
         self.device, self.dtype = param.device, param.dtype
         dom = self.system.domain
@@ -151,6 +152,8 @@ class NeuralValue(AbstractValueModel):
             for s, xb, tb in self._chunks(flat, taus, self.grad_batch):
                 if self._fused:  # closed-form network derivatives: no autograd graph of the net
                     vb, tb_, xb_ = fused.closed_form_derivatives(self.model, xb, tb)
+                elif self._own_derivatives:  # a DeepReach class's io_to_dv (adapter_model)
+                    vb, tb_, xb_ = self.model.derivatives(xb, tb)
                 else:
                     vb, tb_, xb_ = value_and_derivatives(self.model, xb, tb, create_graph=False)
                 e = s + xb.shape[0]

@@ -56,6 +56,8 @@ class ModelSource:
         self.run = run
         self._foreign = foreign
         self.kind = "memory" if foreign else "deepreach-run" if run is not None else "file"
+        if getattr(run, "dynamics_path", ""):
+            self.kind = "deepreach-class"
         self._last: tuple | None = None
 
     def load(self, system, problem: str | None, *, fmt: str = "native", norm=None,
@@ -100,6 +102,10 @@ class ModelSource:
             return self._foreign(system, problem or system.default_problem)
         if self.run is not None:
             self.run.check_flags(flags)
+            if self.kind == "deepreach-class":
+                from .deepreach.adapter_model import build_class_model
+
+                return build_class_model(self.run, system, problem)
             return build_run_model(self.run, system, problem)
         if fmt == "deepreach":
             return load_deepreach(self.checkpoint, system, problem or system.default_problem,
@@ -108,7 +114,8 @@ class ModelSource:
 
 
 def resolve(checkpoint: str | os.PathLike, epoch: int | None = None, *,
-            foreign: Callable[[Any, str], Any] | None = None) -> ModelSource:
+            foreign: Callable[[Any, str], Any] | None = None,
+            dynamics: str | os.PathLike | None = None) -> ModelSource:
     """The :class:`ModelSource` of ``checkpoint``, read at most once while its files stay.
 
     Parameters
@@ -120,6 +127,9 @@ def resolve(checkpoint: str | os.PathLike, epoch: int | None = None, *,
     foreign : callable, optional
         ``(system, problem) -> model`` for a model handed over in Python; ``checkpoint``
         is then its id.
+    dynamics : path, optional
+        ``--dynamics``: the run folder is read through the user's own dynamics class
+        (``kind`` ``deepreach-class``); the key holds the fingerprint of its file.
 
     Raises
     ------
@@ -128,10 +138,18 @@ def resolve(checkpoint: str | os.PathLike, epoch: int | None = None, *,
         epoch is missing.
     """
     key = ("memory", str(checkpoint)) if foreign else _key(Path(checkpoint), epoch)
+    if dynamics is not None:
+        from .deepreach.user_module import dynamics_file
+
+        key = (*key, "dynamics", _fingerprint(dynamics_file(dynamics)))
     found = _SOURCES.get(key)
     if found is None:
         run = None
-        if foreign is None and find_run_folder(checkpoint) is not None:
+        if dynamics is not None and foreign is None:
+            from .deepreach.adapter_model import read_user_run
+
+            run = read_user_run(checkpoint, str(dynamics), epoch)
+        elif foreign is None and find_run_folder(checkpoint) is not None:
             run = read_run_folder(checkpoint, epoch)
         found = ModelSource(str(checkpoint), run, foreign)
         _SOURCES[key] = found

@@ -191,6 +191,13 @@ OPTIONS: tuple[Option, ...] = (
            "DeepReach .pth, or a DeepReach run folder (system parameters, network and "
            "normalisation read from its orig_opt.pickle)", N, text="none, train one",
            commands=("run",)),
+    Option("dynamics", "read the DeepReach run folder of --checkpoint (or RUN_DIR) through your "
+           "own DeepReach dynamics class: PATH is your DeepReach checkout or its "
+           "dynamics/dynamics.py; the class orig_opt.pickle names is imported from it (its code "
+           "runs), built from the folder's options and adapted as the system (domain, periodic "
+           "axes, dynamics, optimal inputs, the network's coord_to_input/io_to_value/io_to_dv; "
+           "estimated Lax-Friedrichs bounds x 1.5 where the class gives none)", N,
+           text="the classes reachbench ships", metavar="PATH"),
     Option("checkpoint_format", "layout of --checkpoint", N, str, choices=("native", "deepreach"),
            text="deepreach for a DeepReach run folder (or a .pth in one), else native"),
     Option("checkpoint_epoch", "a DeepReach run folder's training/checkpoints/"

@@ -36,7 +36,7 @@ def parse_overrides(items: list[str], flag: str) -> dict[str, str]:
 
 def resolve_system(system: Any, parameters: Mapping[str, Any] | None = None,
                    checkpoint: str | None = None, epoch: int | None = None,
-                   missing: str | None = None):
+                   missing: str | None = None, dynamics: Any = None):
     """The system of a run.
 
     Parameters
@@ -51,6 +51,9 @@ def resolve_system(system: Any, parameters: Mapping[str, Any] | None = None,
         ``--checkpoint`` and ``--checkpoint-epoch``.
     missing : str, optional
         The refusal when ``system`` is ``None`` and ``checkpoint`` is no run folder.
+    dynamics : path, optional
+        ``--dynamics``: the user's DeepReach checkout; the system is then the class the
+        run folder ``checkpoint`` names, adapted (``system`` may only name that class).
 
     Raises
     ------
@@ -61,6 +64,10 @@ def resolve_system(system: Any, parameters: Mapping[str, Any] | None = None,
     from reachbench.harness.runners import foreign_model
 
     overrides = dict(parameters or {})
+    if dynamics is not None:
+        from reachbench.harness.runners.neural import class_system
+
+        return class_system(system, overrides, checkpoint, epoch, dynamics)
     if isinstance(system, AbstractSystem):
         if overrides:
             system = dataclasses.replace(system, **overrides)
@@ -135,7 +142,7 @@ def build_request(system: Any, solvers: str | None = None,
         overrides["horizon"] = horizon
     solvers = check_field("solvers", solvers) if solvers is not None else None
     system = resolve_system(system, overrides, options.get("checkpoint"),
-                            options.get("checkpoint_epoch"), missing)
+                            options.get("checkpoint_epoch"), missing, options.get("dynamics"))
     names = parse_solvers(solvers or ("grid,neural" if system.state_dim <= VERIFY_GRID_DIM
                                       else "neural"))
     results = check_results(default_results_dir() if results is None else results)

@@ -62,6 +62,7 @@ OPTIONS = {
     "--device": st.sampled_from(["cpu", "cuda", "cuda:7", "tpu", "", "é"]),
     "--seed": _small("0", "7"),
     "--checkpoint": st.sampled_from(["missing.pt", "garbage.pt", "", "mine"]),
+    "--dynamics": st.sampled_from(["missing", "", "mine", "file.txt"]),
     "--checkpoint-format": st.sampled_from(["native", "deepreach", "onnx"]),
     "--checkpoint-epoch": _small("0", "4000") | st.just("-1"),
     "--projection": st.sampled_from(["auto", "on", "off", "maybe"]),

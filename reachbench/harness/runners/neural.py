@@ -17,6 +17,7 @@ from __future__ import annotations
 import contextlib
 import fcntl
 import logging
+import os
 import shutil
 import tempfile
 import time
@@ -69,7 +70,7 @@ def _source(options):
     if foreign_model.is_memory(ref):  # a model handed to reachbench.verify
         return resolve(ref, foreign=lambda system, problem: foreign_model.load(ref, system,
                                                                                 problem))
-    return resolve(ref, options.get("checkpoint_epoch"))
+    return resolve(ref, options.get("checkpoint_epoch"), dynamics=options.get("dynamics"))
 
 
 def deepreach_normalisation(options):
@@ -180,6 +181,51 @@ def _load(request):
     norm = deepreach_normalisation(opts) if source.kind == "file" and fmt == "deepreach" else None
     flags = {k: opts.get(f"deepreach_{k}") for k in DEEPREACH_OPTIONS}
     return source.load(request.system, opts.get("problem"), fmt=fmt, norm=norm, flags=flags)
+
+
+#: What ``--set`` may change on a system adapted from a user's class (its constructor
+#: arguments are the training's: they come from the run folder only).
+CLASS_SETTABLE = ("horizon", "dissipation_factor")
+
+
+def class_system(system, overrides, checkpoint, epoch, dynamics):
+    """The system of ``--dynamics``: the class the run folder names, from the user's checkout.
+
+    Raises
+    ------
+    UsageError
+        One line: no run folder, a system other than the class, a ``--set`` of anything
+        but ``horizon`` / ``dissipation_factor``, or what the user's code gets wrong.
+    """
+    import dataclasses
+
+    from neural.io.source import resolve
+
+    if not isinstance(dynamics, (str, os.PathLike)) or not str(dynamics).strip():
+        raise UsageError(f"--dynamics {dynamics!r}: give the path of your DeepReach checkout "
+                         "or of its dynamics/dynamics.py")
+    if checkpoint is None or foreign_model.is_memory(str(checkpoint)):
+        raise UsageError(f"--dynamics {dynamics}: reads a DeepReach run folder through your "
+                         "class; give it with --checkpoint RUN_DIR (or `reachbench verify "
+                         "RUN_DIR --dynamics PATH`)")
+    run = resolve(checkpoint, epoch, dynamics=dynamics).run
+    adapted = run.system
+    if system is not None and getattr(system, "name", system) != adapted.name:
+        raise UsageError(f"--dynamics {dynamics}: the run folder's class is {adapted.name}, "
+                         f"not {getattr(system, 'name', system)!r}; run `reachbench run "
+                         f"{adapted.name} --checkpoint {checkpoint} --dynamics {dynamics}`")
+    unknown = sorted(set(overrides) - set(CLASS_SETTABLE))
+    if unknown:
+        raise UsageError(f"--set {unknown[0]}: a class adapted with --dynamics takes "
+                         f"{' and '.join(CLASS_SETTABLE)} only (its constructor arguments come "
+                         "from the run folder's orig_opt.pickle)")
+    try:
+        given = {k: float(v) for k, v in overrides.items()}
+        system = dataclasses.replace(adapted, **given)
+        system.validate()
+    except ValueError as exc:
+        raise UsageError(f"--set {exc}") from None
+    return system
 
 
 def run_folder_system(checkpoint, epoch=None) -> tuple[str, dict[str, Any]] | None:
@@ -354,7 +400,9 @@ def run(ctx) -> None:
         info: dict[str, Any] = {"checkpoint": opts["checkpoint"], "checkpoint_format": fmt}
         if opts.get("checkpoint_epoch") is not None:
             info["checkpoint_epoch"] = int(opts["checkpoint_epoch"])
-        if not foreign_model.record(ctx, folder, model):  # in-memory models describe themselves
+        if getattr(model, "is_class_model", False):  # read through the user's class
+            _record_class_model(ctx, folder, model)
+        elif not foreign_model.record(ctx, folder, model):  # in-memory models describe themselves
             save_model(folder, model, model_config(model, **info))
             ctx.note(f"neural: evaluating {fmt} checkpoint {opts['checkpoint']} "
                      f"({model.spec.depth}x{model.spec.width} {model.spec.form})")
@@ -401,6 +449,28 @@ def run(ctx) -> None:
                    if k in ("spec", "problem", "steps_done")}, projection=nv.project)
     ctx.record(SolverRecord("neural", trained=True, parameters=params,
                             cache_key=info.get("cache_key")))
+
+
+def _record_class_model(ctx, folder: Path, model) -> None:
+    """``neural/model.json`` and the notes of a network read through the user's class."""
+    import json
+
+    system = model.system
+    described = {"dynamics_class": system.class_name, "dynamics_file": system.dynamics_file,
+                 "dynamics_source_sha256": system.source, **model.spec.to_dict()}
+    (folder / "model.json").write_text(json.dumps(described, indent=2, default=str) + "\n")
+    ctx.note(f"neural: the network read through {system.class_name} of "
+             f"{system.dynamics_file} (coord_to_input, io_to_value; gradients by "
+             f"{model.spec.gradients}; {model.spec.depth}x{model.spec.width})")
+    bounds = ("its own dissipation_bounds" if not system._estimated else
+              f"estimated: {system.dissipation_factor:g} x the largest |dsdt| at the optimal "
+              "inputs of the +-unit costates, state by state")
+    bounds += (" (largest per axis over a sample of the domain: "
+               + ", ".join(f"{a:.4g}" for a in system.alpha_max) + ")")
+    ham = ("its own hamiltonian" if system._own_hamiltonian else
+           "H = p . dsdt(x, u*, d*) (its hamiltonian raises NotImplementedError)")
+    ctx.note(f"system {system.class_name}: {ham}; Lax-Friedrichs bounds {bounds}; periodic "
+             f"axes {list(system.periodic_axes)} (probed with equivalent_wrapped_state)")
 
 
 #: Above this dimension the network is never sampled on the run's grid (it would not fit);
