@@ -21,9 +21,19 @@ def add_check_system(sub) -> None:
                     "entry point) against the contract every built-in system passes: "
                     "numpy/torch parity, the Hamiltonian against brute force over the input "
                     "boxes, the optimal inputs, the dissipation bounds, the shapes of target "
-                    "and obstacle, the domain and periodic axes. Exit status: 0 all pass, "
-                    "1 a check failed (one line each), 2 bad input.")
-    p.add_argument("system", metavar="SPEC", help="e.g. my_system.py:MySystem")
+                    "and obstacle, the domain and periodic axes. With --dynamics PATH, SPEC "
+                    "is a DeepReach run folder: the class its orig_opt.pickle names is built "
+                    "from your checkout (as `reachbench verify RUN_DIR --dynamics PATH` "
+                    "does) and checked as adapted, and against itself: its hamiltonian "
+                    "against dvds . dsdt at its optimal inputs, the optimal inputs against "
+                    "inputs drawn from their boxes, io_to_value(coord_to_input(x)) at t = 0 "
+                    "against boundary_fn, the Lax-Friedrichs bounds against |dsdt| at random "
+                    "inputs (at random costates and the network's gradients). Exit status: "
+                    "0 all pass, 1 a check failed (one line each), 2 bad input.")
+    p.add_argument("system", metavar="SPEC", help="e.g. my_system.py:MySystem, or RUN_DIR "
+                   "with --dynamics")
+    p.add_argument("--dynamics", metavar="PATH", help="your DeepReach checkout (or its "
+                   "dynamics/dynamics.py): SPEC is then a DeepReach run folder")
     p.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
                    help="check with a parameter overridden (repeatable)")
 
@@ -68,13 +78,22 @@ def cmd_check_system(args) -> int:
     from reachbench.core.systems.contract import CHECKS, run_checks
     from reachbench.harness.request import parse_overrides
 
-    system = make_system(args.system, parse_overrides(args.set, "--set"))
-    print(describe_system(args.system, type(system)))
-    failures = run_checks(system)
+    names = list(CHECKS)
+    if getattr(args, "dynamics", None) is not None:
+        from reachbench.harness.runners.neural import class_check
+
+        description, failures, extra = class_check(args.system, args.dynamics,
+                                                   parse_overrides(args.set, "--set"))
+        print(description)
+        names += extra
+    else:
+        system = make_system(args.system, parse_overrides(args.set, "--set"))
+        print(describe_system(args.system, type(system)))
+        failures = run_checks(system)
     for check, line in failures:
         print(f"FAIL {check}: {line}")
     failed = {c for c, _ in failures}
-    print(f"{len(CHECKS) - len(failed)} of {len(CHECKS)} checks passed"
+    print(f"{len(names) - len(failed)} of {len(names)} checks passed"
           + (f"; failed: {', '.join(sorted(failed))} (fix the system before trusting a run "
              "of it)" if failed else ""))
     return 1 if failures else 0

@@ -228,6 +228,40 @@ def class_system(system, overrides, checkpoint, epoch, dynamics):
     return system
 
 
+def class_check(run_dir, dynamics, overrides) -> tuple[str, list[tuple[str, str]], list[str]]:
+    """``check-system RUN_DIR --dynamics PATH``: the adapted class and its network checked.
+
+    Returns the system's description, the ``(check, failure)`` lines of the contract and
+    of the class's self-checks (:mod:`neural.io.deepreach.adapter_checks`), and the names
+    of the self-checks.
+
+    Raises
+    ------
+    UsageError
+        One line, for what ``verify RUN_DIR --dynamics PATH`` would refuse.
+    """
+    from neural.io.deepreach.adapter_checks import CHECKS, run_class_checks
+    from neural.io.source import resolve
+
+    from reachbench.core.systems.contract import run_checks
+
+    system = class_system(None, overrides, str(run_dir), None, dynamics)
+    from neural.io.deepreach.adapter_model import build_class_model
+
+    # no boundary refusal here: check-system reports it as the class-boundary failure
+    model = build_class_model(resolve(str(run_dir), None, dynamics=dynamics).run, system)
+    s = system
+    lines = [f"{s.name}: {s.description}",
+             f"  axes: {', '.join(s.axis_names)} on {s.domain.lo} .. {s.domain.hi}"
+             + (f" (periodic: {', '.join(s.axis_names[i] for i in s.periodic_axes)})"
+                if s.periodic_axes else ""),
+             f"  mode {s.mode}; control box {s.control_box.lo} .. {s.control_box.hi}; "
+             f"disturbance box {s.disturbance_box.lo} .. {s.disturbance_box.hi} (the hull of "
+             "its optimal inputs); hamiltonian: "
+             + ("its own" if s._own_hamiltonian else "p . dsdt(x, u*, d*)")]
+    return "\n".join(lines), run_checks(system) + run_class_checks(system, model), list(CHECKS)
+
+
 def run_folder_system(checkpoint, epoch=None) -> tuple[str, dict[str, Any]] | None:
     """``(system name, parameters)`` a DeepReach run folder ``checkpoint`` sets, else ``None``.
 
