@@ -72,7 +72,7 @@ class Dynamics(ABC):
         dodi = diff_operators.jacobian(output.unsqueeze(dim=-1), input)[0].squeeze(dim=-2)
         scale = self.value_var / self.value_normto
         dvdt = scale * dodi[..., 0]
-        dvds = scale * dodi[..., 1:] / self.state_var.to(input)
+        dvds = scale * dodi[..., 1:self.state_dim + 1] / self.state_var.to(input)
         if self.diff_model:
             state = self.input_to_coord(input)[..., 1:]
             dvds = dvds + torch.autograd.grad(self.boundary_fn(state).sum(), state,
