@@ -26,6 +26,8 @@ From the class:
 The class's code runs on its first calls here (the probes), so a class that raises
 fails in one line before any solve. The system's parameters (what every cache key
 holds) include the sha256 of the user's ``dynamics.py``.
+
+A little over 300 lines: the system and the probes that fill it in are read together.
 """
 
 from __future__ import annotations

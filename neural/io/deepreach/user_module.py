@@ -17,7 +17,6 @@ options lack, a constructor that raises -- is one line (:class:`UsageError`).
 from __future__ import annotations
 
 import hashlib
-import importlib.util
 import inspect
 import sys
 from collections.abc import Mapping
@@ -25,6 +24,7 @@ from pathlib import Path
 from typing import Any, NamedTuple
 
 from reachbench.core.errors import UsageError
+from reachbench.core.systems.external import exec_file
 
 #: The module names set aside while the user's file is imported (DeepReach's ``utils``).
 SHADOWED = "utils"
@@ -83,26 +83,16 @@ def import_dynamics(path: str | Path) -> UserModule:
     file = dynamics_file(path)
     data = file.read_bytes()
     source = hashlib.sha256(data).hexdigest()
-    name = f"reachbench_deepreach_dynamics_{source[:16]}_{hashlib.sha256(str(file).encode()).hexdigest()[:8]}"
+    where = hashlib.sha256(str(file).encode()).hexdigest()[:8]
+    name = f"reachbench_deepreach_dynamics_{source[:16]}_{where}"
     if name in sys.modules:  # the same file with the same source: the same classes
         return UserModule(sys.modules[name], file, source)
-    spec = importlib.util.spec_from_file_location(name, file)
-    if spec is None or spec.loader is None:
-        raise UsageError(f"--dynamics {path}: {file} is not a Python file")
-    module = importlib.util.module_from_spec(spec)
     saved_path, saved = list(sys.path), _shadowed()
     for key in saved:
         del sys.modules[key]
     sys.path.insert(0, str(checkout_root(file)))
-    sys.modules[name] = module
     try:
-        spec.loader.exec_module(module)
-    except BaseException as exc:  # noqa: BLE001 - the user's code: any failure is theirs
-        del sys.modules[name]
-        if isinstance(exc, KeyboardInterrupt):
-            raise
-        raise UsageError(f"--dynamics {path}: importing {file} failed: {type(exc).__name__}: "
-                         f"{exc}") from None
+        module = exec_file(name, file, f"--dynamics {path}")
     finally:
         sys.path[:] = saved_path
         for key in list(_shadowed()):  # the checkout's utils: not visible to anyone else

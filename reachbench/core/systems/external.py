@@ -94,11 +94,24 @@ def _import_file(path: Path, spec: str) -> Any:
     # One module per file (keyed by its absolute path): importing it twice in a process
     # gives the same class, and dataclasses find the module in sys.modules.
     name = f"reachbench_user_system_{path.stem}_{hashlib.sha256(str(path).encode()).hexdigest()[:10]}"
+    return exec_file(name, path, f"system {spec!r}")
+
+
+def exec_file(name: str, path: Path, what: str) -> Any:
+    """Import the file ``path`` as the module ``name`` (once: a second call returns it).
+
+    Its code runs (the user named it). ``what`` starts the messages.
+
+    Raises
+    ------
+    UsageError
+        For a file that is no Python module, or an import that raises (naming the exception).
+    """
     if name in sys.modules:
         return sys.modules[name]
     module_spec = importlib.util.spec_from_file_location(name, path)
     if module_spec is None or module_spec.loader is None:
-        raise UsageError(f"system {spec!r}: {path} is not a Python file")
+        raise UsageError(f"{what}: {path} is not a Python file")
     module = importlib.util.module_from_spec(module_spec)
     sys.modules[name] = module
     try:
@@ -107,7 +120,7 @@ def _import_file(path: Path, spec: str) -> Any:
         del sys.modules[name]
         if isinstance(exc, KeyboardInterrupt):
             raise
-        raise UsageError(f"system {spec!r}: importing {path} failed: "
+        raise UsageError(f"{what}: importing {path} failed: "
                          f"{type(exc).__name__}: {exc}") from None
     return module
 

@@ -10,6 +10,11 @@ again, with a warning); an unfinished one is continued with ``--resume`` or else
 restarted. ``--no-cache`` trains in a private folder inside the staging
 directory and leaves the cache alone. ``torch`` and the ``neural`` package are
 imported inside the functions, so ``reachbench --help`` stays light.
+
+Longer than most modules (about 570 lines): it is the one module outside ``neural`` that
+may import it (``tests/unit/test_layers.py``), so every door of the harness into the
+neural package -- training, checkpoints, a user's DeepReach class (``--dynamics``) --
+lives here.
 """
 
 from __future__ import annotations
