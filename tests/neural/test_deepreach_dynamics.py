@@ -152,6 +152,12 @@ def test_the_adapted_system_calls_the_class_and_fills_in_what_it_lacks(checkout,
     np.testing.assert_allclose(a[2], 1.5 * 1.1)
     grid = (np.zeros((3, 1, 1)), np.zeros((1, 4, 1)), np.zeros((1, 1, 5)))  # broadcast grids
     assert s.target(grid, np).shape == (3, 4, 5)
+    from neural.io.deepreach.adapter_model import read_user_run
+
+    reach = read_user_run(_run(tmp_path, "reach", set_mode="reach"), str(checkout)).system
+    assert reach.mode == "reach" and reach.parameters() != s.parameters()
+    np.testing.assert_allclose(reach.optimal_control(x, p, np)[0], -1.1 * np.sign(p[2]))
+    np.testing.assert_allclose(reach.hamiltonian(x, p, np), h - 2 * 1.1 * np.abs(p[2]))
 
 
 def test_extra_input_channels_and_the_diff_model_need_no_flag(checkout, tmp_path):
