@@ -166,5 +166,7 @@ def test_cache_key_covers_exactly_the_training_modules():
     assert set(TRAINING_MODULES) <= modules
     weights_free = {"inference", "io.native", "io.checkpoint", "io.deepreach.weights", "device",
                     "io.deepreach.folder", "io.deepreach.classes", "io.match", "io.source",
-                    "io.deepreach.safe_pickle", "boundary_check"}
+                    "io.deepreach.safe_pickle", "boundary_check", "io.deepreach.adapter",
+                    "io.deepreach.adapter_model", "io.deepreach.adapter_checks",
+                    "io.deepreach.user_module"}
     assert modules - set(TRAINING_MODULES) == weights_free
