@@ -458,12 +458,14 @@ def run(ctx) -> None:
         ctx.note(f"neural: boundary condition V(x, 0) = l(x) on {check.samples} states: max "
                  f"error {check.max:.3g}, rms {check.rms:.3g} ({check.relative:.1%} of the range "
                  f"of l; a run stops above {GROSS:.0%})")
-        run_folder = _source(opts).run
+        source = _source(opts)
+        run_folder = source.run
         if run_folder is not None:  # the training options, for the report
             from neural.io.card import card_of_run
 
             ctx.manifest["deepreach_run"] = run_folder.summary()
-            ctx.manifest["model_card"] = card_of_run(run_folder)
+            if source.kind != "deepreach-class":  # a user's class normalises in its own code
+                ctx.manifest["model_card"] = card_of_run(run_folder)
         elif opts.get("card"):
             ctx.manifest["model_card"] = {**model_card(opts).to_dict(), "weights": str(
                 opts["checkpoint"]), "card_file": str(opts["card"])}
