@@ -17,7 +17,9 @@ def estimate_bytes(grid, settings, n_saved: int, generic: bool = False) -> int:
     total = n_saved * nodes * item + buffers * padded * item
     total += 3 * nodes * 8  # float64 target, initial value and CFL rate during set-up
     if generic:
-        total += (3 * grid.ndim + 4) * nodes * item  # derivative and Hamiltonian temporaries
+        # costates, non-constant bounds, dissipation sum, target, obstacle, and about
+        # ndim + 2 temporaries of the system's own Hamiltonian formula
+        total += (3 * grid.ndim + 5) * nodes * item
     return int(total)
 
 

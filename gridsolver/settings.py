@@ -13,6 +13,9 @@ GHOST_WIDTH = {"first": 1, "eno2": 2, "weno3": 2, "weno5": 3}
 DISSIPATIONS = ("global", "local")
 DTYPES = ("float64", "float32")
 PROBLEMS = ("brt", "brs", "brat")
+#: ``auto``: the fused kernel for control-affine systems, else the generic path;
+#: ``generic``: the generic path for every system (tests, benchmarks).
+KERNELS = ("auto", "generic")
 
 #: preset -> (spatial scheme, TVD-RK order); hj_reachability's ``with_accuracy``.
 ACCURACY = {
@@ -45,7 +48,13 @@ class SolverSettings:
     dtype : {"float64", "float32"}
         Working precision.
     threads : int or None
-        numba threads; ``None`` keeps numba's default (all cores).
+        numba threads (and torch's, on the generic path of a torch system); ``None``
+        keeps the libraries' defaults (all cores).
+    kernel : {"auto", "generic"}
+        ``auto``: the fused, generated kernel for control-affine systems (whose
+        methods take numpy) and the generic path (the system's own batched
+        Hamiltonian, numpy or torch) otherwise; ``generic`` forces the generic path.
+        Both give the same numbers to round-off.
     """
 
     scheme: str = "weno5"
@@ -54,12 +63,14 @@ class SolverSettings:
     cfl: float = 0.75
     dtype: str = "float64"
     threads: int | None = None
+    kernel: str = "auto"
 
     def __post_init__(self) -> None:
         _check("scheme", self.scheme, SCHEMES)
         _check("rk_order", self.rk_order, (1, 2, 3))
         _check("dissipation", self.dissipation, DISSIPATIONS)
         _check("dtype", self.dtype, DTYPES)
+        _check("kernel", self.kernel, KERNELS)
         if not 0 < self.cfl <= 1:
             raise UsageError(f"--cfl {self.cfl!r}: must lie in (0, 1]")
         if self.threads is not None and self.threads < 1:
@@ -77,9 +88,10 @@ class SolverSettings:
         return GHOST_WIDTH[self.scheme]
 
     def to_dict(self) -> dict:
-        """Everything that changes the numbers (threads do not)."""
+        """Everything that changes the numbers (threads do not; the kernel only at round-off)."""
         d = dataclasses.asdict(self)
         d.pop("threads")
+        d.pop("kernel")
         return d
 
 

@@ -23,15 +23,16 @@ from typing import Any
 import numba
 import numpy as np
 
-from reachbench.core.cfl import max_cfl_rate, steps_between
+from reachbench.core.cfl import steps_between
 from reachbench.core.errors import Diverged, UsageError
 from reachbench.core.grid import Grid
-from reachbench.core.systems import AbstractSystem, ControlAffineSystem
+from reachbench.core.systems import AbstractSystem
 from reachbench.core.value import ValueFunction
 
 from . import kernels
 from .codegen import KernelSpec, load_kernel
 from .coefficients import affine_tables
+from .generic import GenericStage, array_module, boundary, cfl_rate, torch_threads, uses_generic
 from .memory import check_memory
 from .settings import PROBLEMS, SolverSettings
 
@@ -72,8 +73,9 @@ def solve(
     Parameters
     ----------
     system : AbstractSystem
-        The problem; control-affine systems use the fused numba kernel, others a
-        generic numba + numpy path.
+        The problem; control-affine systems use the fused numba kernel, others (and
+        ``array_module = "torch"`` systems) the generic path: numba derivatives and the
+        system's own batched ``hamiltonian`` in numpy or torch (:mod:`gridsolver.generic`).
     grid : Grid
         Nodes; typically ``Grid.for_system(system, 101)``.
     times : sequence of float
@@ -104,16 +106,21 @@ def solve(
         raise UsageError(f"problem 'brat' needs an obstacle, and system {system.name!r} has none")
     if save_times not in ("all", "last"):
         raise UsageError(f"save_times={save_times!r}; choose 'all' or 'last'")
-    generic = not isinstance(system, ControlAffineSystem)
+    generic = uses_generic(system, settings)
     n_saved = len(times) if save_times == "all" else 1
     check_memory(grid, settings, n_saved, generic=generic, limit=memory_limit)
     if settings.threads is not None:
         numba.set_num_threads(min(settings.threads, numba.config.NUMBA_NUM_THREADS))
 
+    with torch_threads(system, settings, generic):
+        return _march(system, grid, times, settings, problem, progress, save_times, generic, n_saved)
+
+
+def _march(system, grid, times, settings, problem, progress, save_times, generic, n_saved):
     compile_time = _warm_up(system, grid, settings, problem, generic)
     started = _time.perf_counter()
     marcher = _Marcher(system, grid, settings, problem, generic)
-    rate = max_cfl_rate(system, grid)
+    rate = cfl_rate(system, grid)
     dt_max = settings.cfl / rate if rate > 0 else math.inf
     saved = np.empty((n_saved, *grid.shape), dtype=settings.dtype)
     if save_times == "all":
@@ -152,6 +159,7 @@ def solve(
         "problem": problem,
         "settings": settings.to_dict(),
         "kernel": "generic" if generic else "affine",
+        "array_module": array_module(system),
         "cfl_rule": "dt <= cfl / max_x sum_i alpha_i(x)/dx_i (costate-independent alpha)",
         "clamp": {"brt": "V <- min(V, l) after each full RK step",
                   "brat": "V <- max(min(V, l), g) after each full RK step",
@@ -220,16 +228,12 @@ class _Marcher:
         self.nchunks = max(1, min(self.n_segments, 8 * numba.get_num_threads()))
         n_buffers = 2 if settings.rk_order == 1 else 3
         self.buffers = [np.zeros(self.pshape, self.dtype) for _ in range(n_buffers)]
-        x = grid.components(sparse=True)
-        target = np.broadcast_to(np.asarray(system.target(x, np), np.float64), grid.shape)
-        obstacle = None
-        if problem == "brat":
-            obstacle = np.broadcast_to(np.asarray(system.obstacle(x, np), np.float64), grid.shape)
+        target, obstacle = boundary(system, grid, problem)
         v0 = np.maximum(target, obstacle) if obstacle is not None else target
         self._interior_view(self.buffers[0])[...] = v0
         self._fill(self.buffers[0])
         if generic:
-            self.rhs_stage = _GenericStage(self, target, obstacle)
+            self.rhs_stage = GenericStage(self, target, obstacle)
         else:
             self._prepare_affine(problem)
 
@@ -304,45 +308,6 @@ class _Marcher:
             self._stage(vin, v, out, a, b, dt, self.clamp if last else 0)
             vin = out
         self.buffers = [vin] + [buf for buf in self.buffers if buf is not vin]
-
-
-class _GenericStage:
-    """Stage update for systems that only provide ``hamiltonian`` (not control-affine).
-
-    Derivatives come from the numba kernel; the Hamiltonian is the system's own
-    numpy implementation, so any ``AbstractSystem`` can be solved (more slowly).
-    """
-
-    def __init__(self, marcher: _Marcher, target, obstacle):
-        if marcher.settings.dissipation == "local":
-            raise UsageError("dissipation 'local' needs a control-affine system; use 'global'")
-        self.m = marcher
-        grid = marcher.grid
-        self.x = grid.components(sparse=True)
-        alphas = marcher.system.dissipation_bounds(self.x, np)
-        self.alphas = [np.broadcast_to(np.asarray(a, marcher.dtype), grid.shape) for a in alphas]
-        self.target = target.astype(marcher.dtype)
-        self.obstacle = None if obstacle is None else obstacle.astype(marcher.dtype)
-        self.pm = np.empty(grid.size, marcher.dtype)
-        self.pp = np.empty(grid.size, marcher.dtype)
-
-    def __call__(self, vin, vbase, out, a, b, dt, clamp) -> None:
-        m, grid = self.m, self.m.grid
-        pbar, diss = [], 0.0
-        for d in range(grid.ndim):
-            kernels.derivatives(vin.reshape(-1), self.pm, self.pp, m.shape, m.pstr, m.g,
-                                m.deriv_scale, m.inv_eps, m.scheme, m.K, d, m.rows_per,
-                                m.n_segments, m.nchunks)
-            pm, pp = self.pm.reshape(grid.shape), self.pp.reshape(grid.shape)
-            pbar.append(0.5 * (pm + pp))
-            diss = diss + self.alphas[d] * (0.5 * (pp - pm))
-        rhs = m.system.hamiltonian(self.x, tuple(pbar), np) + diss
-        new = a * m._interior_view(vbase) + b * (m._interior_view(vin) + dt * rhs)
-        if clamp >= 1:
-            new = np.minimum(new, self.target)
-        if clamp == 2:
-            new = np.maximum(new, self.obstacle)
-        m._interior_view(out)[...] = new
 
 
 def warmup(dtypes: Sequence[str] = ("float64",)) -> None:

@@ -119,6 +119,10 @@ class AbstractSystem(abc.ABC):
     vehicles: ClassVar[Mapping[str, tuple[int, int]]] = {}
     mode: str  # "avoid" or "reach"; a ClassVar or a parameter field
     horizon: float  # default time horizon T (a parameter field)
+    #: The arrays the methods accept: ``"any"`` (numpy and torch alike, through ``xp``),
+    #: ``"numpy"`` or ``"torch"`` (tensors only, e.g. an adapted DeepReach class). The grid
+    #: solver calls a ``"torch"`` system's methods with ``xp=torch`` on its generic path.
+    array_module: ClassVar[str] = "any"
 
     # -- problem data -------------------------------------------------------------
     @property

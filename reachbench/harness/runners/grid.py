@@ -27,6 +27,7 @@ def settings_from_options(options):
 
 def validate_options(request) -> None:
     """Scheme options, the problem and the memory estimate, before anything is written."""
+    from gridsolver.generic import uses_generic
     from gridsolver.memory import check_memory
     from gridsolver.steps import check_steps
 
@@ -37,7 +38,8 @@ def validate_options(request) -> None:
     if problem == "brat" and not request.system.has_obstacle:
         raise UsageError(f"--problem brat needs an obstacle, and {request.system.name} has none")
     n_saved = len(request.times) if request.options.get("save", "all") == "all" else 1
-    check_memory(request.grid, settings, n_saved, generic=False, limit=None)
+    check_memory(request.grid, settings, n_saved, generic=uses_generic(request.system, settings),
+                 limit=None)
     check_steps(request.system, request.grid, request.times, settings,
                 request.options.get("max_steps"))
 
