@@ -5,21 +5,23 @@ A system without a compiled form (not control-affine, or declared
 is solved with the same global Lax-Friedrichs scheme as the fused kernel, in three
 passes per Runge-Kutta stage:
 
-1. per axis, one numba pass writes the central costate ``(p- + p+) / 2`` into a
-   preallocated buffer and adds ``alpha_i (p+ - p-) / 2`` into the dissipation sum (the
+1. one numba pass over all axes writes the central costates ``(p- + p+) / 2`` into
+   preallocated buffers and sums the dissipation ``sum_i alpha_i (p+ - p-) / 2`` (the
    costate-independent ``alpha_i`` are evaluated once per solve, a scalar where constant);
-2. the system's ``hamiltonian(x, p, xp)`` once over the whole grid; for a torch system
-   on tensors that share memory with the numpy buffers (``torch.from_numpy``, made once);
+2. the system's batched ``hamiltonian(x, p, xp)`` on blocks of the grid (views, no
+   copies; for a torch system tensors that share the numpy buffers' memory,
+   ``torch.from_numpy``, made once per solve);
 3. one numba pass ``a V_base + b (V + dt (H + diss))`` with the clamp, into the padded output.
 
-So the only whole-grid temporaries are those of the system's own formula. The numbers
-equal the fused kernel's to round-off (the same stencils, the same ``alpha``).
+The numbers equal the fused kernel's to round-off (the same stencils, the same ``alpha``:
+``ControlAffineSystem.dissipation_bounds`` is the kernel's formula).
 """
 
 from __future__ import annotations
 
 import contextlib
 import time
+from concurrent.futures import ThreadPoolExecutor
 
 import numba as nb
 import numpy as np
@@ -34,6 +36,9 @@ ARRAY_MODULES = ("any", "numpy", "torch")
 
 #: The pieces of a generic stage that :attr:`GenericStage.profile` times.
 PIECES = ("derivatives+dissipation", "hamiltonian", "update+clamp")
+
+#: Nodes per Hamiltonian call: the formula's temporaries (a few per call) stay in L2.
+BLOCK_NODES = 65536
 
 
 def array_module(system) -> str:
@@ -120,16 +125,28 @@ def torch_threads(system, settings, generic: bool):
         torch.set_num_threads(before)
 
 
-def _compact(alpha, shape, dtype) -> np.ndarray:
-    """A bound as a length-1 array where constant, else flat over the grid (both ``dtype``)."""
-    a = np.asarray(alpha, dtype=np.float64)
-    if a.size == 1 or np.all(a == a.flat[0]):
-        return np.full(1, a.flat[0], dtype)
-    return np.ascontiguousarray(np.broadcast_to(a, shape), dtype).reshape(-1)
+def _pack(alphas, shape, dtype):
+    """Bounds as (rows, constants, row index per axis): a constant is a scalar, not an array."""
+    rows, const, index = [], np.zeros(len(alphas), dtype), np.full(len(alphas), -1, np.int64)
+    for d, alpha in enumerate(alphas):
+        a = np.asarray(alpha, dtype=np.float64)
+        if a.size == 1 or np.all(a == a.flat[0]):
+            const[d] = a.flat[0]
+        else:
+            index[d] = len(rows)
+            rows.append(np.broadcast_to(a, shape).reshape(-1))
+    packed = np.array(rows, dtype) if rows else np.zeros((1, 1), dtype)
+    return packed, const, index
 
 
 class GenericStage:
     """One TVD-RK stage through the system's own batched Hamiltonian (see the module docstring).
+
+    The Hamiltonian is called on blocks of leading-axis slabs of about
+    :data:`BLOCK_NODES` nodes rather than once on the whole grid: the formula's
+    temporaries then stay in cache and need no fresh pages, which halves numpy's time and
+    cuts torch's several-fold (measured in reports/BENCHMARKS.md); numpy blocks are
+    spread over the solver's threads (ufuncs release the GIL), torch's use its own threads.
 
     ``profile``: set it to a dict to accumulate seconds per piece (:data:`PIECES`).
     """
@@ -141,32 +158,53 @@ class GenericStage:
         self.bridge = bridge = Bridge(marcher.system)
         x64 = components64(grid, bridge)
         alphas = bridge.call(marcher.system.dissipation_bounds, x64)
-        self.alphas = [_compact(bridge.numpy(a, np.float64), grid.shape, dtype) for a in alphas]
+        self.alphas = _pack([bridge.numpy(a, np.float64) for a in alphas], grid.shape, dtype)
         # the Hamiltonian works in the solver's precision, like the fused kernel
-        self.x = tuple(bridge.wrap(np.array(bridge.numpy(c, np.float64), dtype)) for c in x64)
+        x = [np.array(bridge.numpy(c, np.float64), dtype) for c in x64]
         self.p = np.empty((grid.ndim, grid.size), dtype)
-        self.p_in = tuple(bridge.wrap(self.p[d].reshape(grid.shape)) for d in range(grid.ndim))
         self.acc = np.empty(grid.size, dtype)
+        self.ham = np.empty(grid.shape, dtype)
+        p = [self.p[d].reshape(grid.shape) for d in range(grid.ndim)]
+        step = max(1, BLOCK_NODES * grid.shape[0] // grid.size)
+        self.blocks = []
+        for lo in range(0, grid.shape[0], step):
+            cut = slice(lo, lo + step)  # only the first component varies along axis 0
+            self.blocks.append((cut, tuple(bridge.wrap(c) for c in [x[0][cut], *x[1:]]),
+                                tuple(bridge.wrap(c[cut]) for c in p)))
+        threads = nb.get_num_threads()
+        self.pool = None
+        if bridge.torch is None and threads > 1 and len(self.blocks) > 1:
+            self.pool = ThreadPoolExecutor(threads, thread_name_prefix="gridsolver-hamiltonian")
         self.target = np.ascontiguousarray(target, dtype).reshape(-1)
         self.obstacle = self.target if obstacle is None else np.ascontiguousarray(obstacle, dtype).reshape(-1)
         self.half_scale = (0.5 * marcher.deriv_scale).astype(dtype)  # also halves p- + p+
         self.profile: dict | None = None
 
+    def close(self) -> None:
+        if self.pool is not None:
+            self.pool.shutdown()
+            self.pool = None
+
+    def _block(self, block) -> None:
+        cut, x, p = block
+        self.ham[cut] = self.bridge.numpy(self.bridge.call(self.m.system.hamiltonian, x, p), self.m.dtype)
+
     def hamiltonian(self) -> np.ndarray:
-        """The system's ``H(x, p)`` at the buffered costates, flat, contiguous, in the dtype."""
-        m = self.m
-        h = self.bridge.numpy(self.bridge.call(m.system.hamiltonian, self.x, self.p_in), m.dtype)
-        if h.shape != m.grid.shape:
-            h = np.broadcast_to(h, m.grid.shape)
-        return np.ascontiguousarray(h).reshape(-1)
+        """The system's ``H(x, p)`` at the buffered costates, flat, in the dtype."""
+        if self.pool is None:
+            for block in self.blocks:
+                self._block(block)
+        else:
+            for _ in self.pool.map(self._block, self.blocks):
+                pass  # re-raises a block's exception
+        return self.ham.reshape(-1)
 
     def __call__(self, vin, vbase, out, a, b, dt, clamp) -> None:
         m, f = self.m, self.m.dtype.type
         clock = self.profile is not None and time.perf_counter()
         flat = vin.reshape(-1)
-        for d in range(m.grid.ndim):
-            lf_axis(flat, self.p[d], self.acc, self.alphas[d], m.shape, m.pstr, m.g, self.half_scale,
-                    m.inv_eps, m.scheme, m.K, d, m.rows_per, m.n_segments, m.nchunks, d == 0)
+        lf_costates(flat, self.p, self.acc, *self.alphas, m.shape, m.pstr, m.g, self.half_scale,
+                    m.inv_eps, m.scheme, m.K, m.rows_per, m.n_segments, m.nchunks)
         clock = self._tick(PIECES[0], clock)
         ham = self.hamiltonian()
         clock = self._tick(PIECES[1], clock)
@@ -184,55 +222,58 @@ class GenericStage:
 
 
 @nb.njit(parallel=True, **_JIT)
-def lf_axis(vin, p, acc, alpha, shape, pstr, g, f, ie, scheme, K, axis, rows_per, n_segments,
-            nchunks, first):
-    """Central costate ``p = (p- + p+) / 2`` along ``axis`` and ``acc (+)= alpha (p+ - p-) / 2``.
+def lf_costates(vin, p, acc, alpha_rows, alpha_const, alpha_row, shape, pstr, g, f, ie, scheme, K,
+                rows_per, n_segments, nchunks):
+    """Central costates ``p[d] = (p- + p+) / 2`` and ``acc = sum_d alpha_d (p+ - p-) / 2``.
 
-    ``f`` holds half the derivative scale, so the pair sum and difference come out halved;
-    ``alpha`` has length 1 (a constant bound) or one entry per node; ``first`` starts the sum.
+    All axes in one sweep, segment by segment, so the segment's ``acc`` stays in cache
+    across the axes. ``f`` holds half the derivative scale (the pair sum and difference
+    come out halved). Axis ``d``'s bound is the row ``alpha_row[d]`` of ``alpha_rows``
+    (one entry per node), or the constant ``alpha_const[d]`` where ``alpha_row[d] < 0``.
     """
     nd = shape.shape[0]
     n_last = shape[nd - 1]
     pitch = n_last + 2 * g
     L = (rows_per - 1) * pitch + n_last
     per = (n_segments + nchunks - 1) // nchunks
-    scalar = alpha.shape[0] == 1
-    a0 = alpha[0]
     for ch in nb.prange(nchunks):
         bm = np.empty(L, vin.dtype)
         bp = np.empty(L, vin.dtype)
         idx = np.zeros(max(nd - 1, 1), np.int64)
         for q in range(ch * per, min(n_segments, ch * per + per)):
             base, rows, nk = _segment_start(q, shape, pstr, g, rows_per, idx)
-            row_derivatives(vin, base, pstr[axis], nk, f[axis], ie[axis], scheme, K, bm, bp)
             row0 = 0
             for d in range(nd - 1):
                 row0 = row0 * shape[d] + idx[d]
-            for jj in range(rows):
-                o = (row0 + jj) * n_last
-                lm = bm[jj * pitch:jj * pitch + n_last]
-                rp = bp[jj * pitch:jj * pitch + n_last]
-                pr = p[o:o + n_last]
-                ac = acc[o:o + n_last]
-                # four plain loops, each vectorisable (no per-node branch)
-                if scalar and first:
-                    for k in range(n_last):
-                        pr[k] = lm[k] + rp[k]
-                        ac[k] = (rp[k] - lm[k]) * a0
-                elif scalar:
-                    for k in range(n_last):
-                        pr[k] = lm[k] + rp[k]
-                        ac[k] += (rp[k] - lm[k]) * a0
-                else:
-                    al = alpha[o:o + n_last]
-                    if first:
+            for axis in range(nd):
+                row_derivatives(vin, base, pstr[axis], nk, f[axis], ie[axis], scheme, K, bm, bp)
+                a0 = alpha_const[axis]
+                r = alpha_row[axis]
+                for jj in range(rows):
+                    o = (row0 + jj) * n_last
+                    lm = bm[jj * pitch:jj * pitch + n_last]
+                    rp = bp[jj * pitch:jj * pitch + n_last]
+                    pr = p[axis, o:o + n_last]
+                    ac = acc[o:o + n_last]
+                    # plain loops without a per-node branch, so that each vectorises
+                    if r < 0 and axis == 0:
                         for k in range(n_last):
                             pr[k] = lm[k] + rp[k]
-                            ac[k] = (rp[k] - lm[k]) * al[k]
+                            ac[k] = (rp[k] - lm[k]) * a0
+                    elif r < 0:
+                        for k in range(n_last):
+                            pr[k] = lm[k] + rp[k]
+                            ac[k] += (rp[k] - lm[k]) * a0
                     else:
-                        for k in range(n_last):
-                            pr[k] = lm[k] + rp[k]
-                            ac[k] += (rp[k] - lm[k]) * al[k]
+                        al = alpha_rows[r, o:o + n_last]
+                        if axis == 0:
+                            for k in range(n_last):
+                                pr[k] = lm[k] + rp[k]
+                                ac[k] = (rp[k] - lm[k]) * al[k]
+                        else:
+                            for k in range(n_last):
+                                pr[k] = lm[k] + rp[k]
+                                ac[k] += (rp[k] - lm[k]) * al[k]
 
 
 @nb.njit(parallel=True, **_JIT)

@@ -149,6 +149,7 @@ def _march(system, grid, times, settings, problem, progress, save_times, generic
                 saved[0] = values
     finally:
         close()
+        marcher.close()
     wall = _time.perf_counter() - started
     log.info("grid solve: %s %s on %s, %d steps, %.2f s", system.name, problem, grid.shape, n_steps, wall)
     meta = {
@@ -183,6 +184,7 @@ def _warm_up(system, grid: Grid, settings: SolverSettings, problem: str, generic
     tiny = Grid(grid.lo, grid.hi, tuple(min(n, 7) for n in grid.shape), grid.periodic)
     marcher = _Marcher(system, tiny, settings, problem, generic)
     marcher.step(1e-9)
+    marcher.close()
     return _time.perf_counter() - started
 
 
@@ -264,6 +266,11 @@ class _Marcher:
         )
         self.scale = (0.5 * self.deriv_scale).astype(self.dtype)  # also halves p- + p+
         self.params = np.concatenate([t.u_par.T.ravel(), t.d_par.T.ravel(), [0.0]]).astype(self.dtype)
+
+    def close(self) -> None:
+        """Release the generic stage's worker threads (if any)."""
+        if hasattr(self, "rhs_stage"):
+            self.rhs_stage.close()
 
     def _interior_view(self, padded: np.ndarray) -> np.ndarray:
         g = self.g

@@ -151,3 +151,19 @@ def test_which_path_a_system_takes():
     with pytest.raises(UsageError, match="kernel 'fused' is not valid"):
         gs.SolverSettings(kernel="fused")
     assert "kernel" not in gs.SolverSettings(kernel="generic").to_dict()  # round-off only
+
+
+@pytest.mark.parametrize("system", [Drift2D(), TorchOnlyDrift2D()], ids=["numpy", "torch"])
+def test_the_hamiltonian_in_blocks_and_threads_changes_nothing(system, monkeypatch):
+    import gridsolver.generic as generic
+
+    grid = Grid.for_system(system, (41, 40))
+    whole = gs.solve(system, grid, [0.0, 0.25], gs.SolverSettings(threads=1))
+    seen = []
+    monkeypatch.setattr(generic, "BLOCK_NODES", 200)  # 5 leading slabs of 40 nodes a block
+    close = generic.GenericStage.close
+    monkeypatch.setattr(generic.GenericStage, "close", lambda self: (
+        seen.append((len(self.blocks), self.pool is not None)), close(self)))
+    blocked = gs.solve(system, grid, [0.0, 0.25], gs.SolverSettings(threads=2))
+    assert seen[-1] == (9, system.array_module != "torch")  # numpy blocks go to a thread pool
+    np.testing.assert_array_equal(blocked.values, whole.values)
