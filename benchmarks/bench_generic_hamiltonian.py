@@ -92,11 +92,13 @@ def run(n: int, steps: int, repeats: int, threads: list[int]) -> dict:
                 per_step[v].append((time.perf_counter() - start) / steps)
         med = {v: statistics.median(s) for v, s in per_step.items()}
         total_steps = steps * repeats
-        results[t] = {
-            v: {"s_per_step": med[v], "ratio": med[v] / med["compiled"],
-                "all_s_per_step": per_step[v],
-                "breakdown_ms_per_step": {k: 1e3 * s / total_steps for k, s in profiles[v].items()}}
-            for v in VARIANTS}
+        results[t] = {}
+        for v in VARIANTS:
+            parts = {k: 1e3 * s / total_steps for k, s in profiles[v].items()}
+            # the rest of the mean step: the fused kernel itself, or the generic path's glue
+            parts["rest"] = 1e3 * statistics.mean(per_step[v]) - sum(parts.values())
+            results[t][v] = {"s_per_step": med[v], "ratio": med[v] / med["compiled"],
+                             "all_s_per_step": per_step[v], "breakdown_ms_per_step": parts}
     return results
 
 

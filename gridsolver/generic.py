@@ -29,7 +29,6 @@ import numpy as np
 from reachbench.core.cfl import max_cfl_rate
 from reachbench.core.errors import UsageError
 from reachbench.core.systems import ControlAffineSystem
-
 from .kernels import _JIT, _segment_start, row_derivatives
 
 ARRAY_MODULES = ("any", "numpy", "torch")
@@ -77,7 +76,7 @@ class Bridge:
         with self.torch.no_grad():
             return method(*args, self.torch)
 
-    def numpy(self, r, dtype) -> np.ndarray:
+    def numpy(self, r, dtype) -> np.ndarray:  # a CPU tensor's .numpy() shares its memory
         if self.torch is not None and isinstance(r, self.torch.Tensor):
             r = r.detach().numpy()
         return np.asarray(r, dtype=dtype)
@@ -167,14 +166,13 @@ class GenericStage:
         p = [self.p[d].reshape(grid.shape) for d in range(grid.ndim)]
         step = max(1, BLOCK_NODES * grid.shape[0] // grid.size)
         self.blocks = []
-        for lo in range(0, grid.shape[0], step):
-            cut = slice(lo, lo + step)  # only the first component varies along axis 0
+        for cut in (slice(lo, lo + step) for lo in range(0, grid.shape[0], step)):
+            # views, no copies: of the (sparse) components only the first varies along axis 0
             self.blocks.append((cut, tuple(bridge.wrap(c) for c in [x[0][cut], *x[1:]]),
                                 tuple(bridge.wrap(c[cut]) for c in p)))
         threads = nb.get_num_threads()
-        self.pool = None
-        if bridge.torch is None and threads > 1 and len(self.blocks) > 1:
-            self.pool = ThreadPoolExecutor(threads, thread_name_prefix="gridsolver-hamiltonian")
+        self.pool = (ThreadPoolExecutor(threads, thread_name_prefix="gridsolver-hamiltonian")
+                     if bridge.torch is None and threads > 1 and len(self.blocks) > 1 else None)
         self.target = np.ascontiguousarray(target, dtype).reshape(-1)
         self.obstacle = self.target if obstacle is None else np.ascontiguousarray(obstacle, dtype).reshape(-1)
         self.half_scale = (0.5 * marcher.deriv_scale).astype(dtype)  # also halves p- + p+
@@ -182,8 +180,8 @@ class GenericStage:
 
     def close(self) -> None:
         if self.pool is not None:
-            self.pool.shutdown()
-            self.pool = None
+            self.pool, pool = None, self.pool
+            pool.shutdown()
 
     def _block(self, block) -> None:
         cut, x, p = block
@@ -191,12 +189,8 @@ class GenericStage:
 
     def hamiltonian(self) -> np.ndarray:
         """The system's ``H(x, p)`` at the buffered costates, flat, in the dtype."""
-        if self.pool is None:
-            for block in self.blocks:
-                self._block(block)
-        else:
-            for _ in self.pool.map(self._block, self.blocks):
-                pass  # re-raises a block's exception
+        # list() re-raises a block's exception
+        list(map(self._block, self.blocks) if self.pool is None else self.pool.map(self._block, self.blocks))
         return self.ham.reshape(-1)
 
     def __call__(self, vin, vbase, out, a, b, dt, clamp) -> None:
