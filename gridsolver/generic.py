@@ -62,9 +62,7 @@ class Bridge:
         self.torch = None
         if array_module(system) == "torch":
             import torch  # lazily: only a torch system's solve imports it
-
             self.torch = torch
-        self.xp = self.torch or np
 
     def wrap(self, a: np.ndarray):
         """``a`` in the system's array module; a torch tensor shares ``a``'s memory."""
@@ -77,9 +75,8 @@ class Bridge:
             return method(*args, self.torch)
 
     def numpy(self, r, dtype) -> np.ndarray:  # a CPU tensor's .numpy() shares its memory
-        if self.torch is not None and isinstance(r, self.torch.Tensor):
-            r = r.detach().numpy()
-        return np.asarray(r, dtype=dtype)
+        return np.asarray(r.numpy() if self.torch is not None and isinstance(r, self.torch.Tensor) else r,
+                          dtype=dtype)
 
 
 def components64(grid, bridge: Bridge) -> tuple:
@@ -109,15 +106,19 @@ def cfl_rate(system, grid) -> float:
 
 
 @contextlib.contextmanager
-def torch_threads(system, settings, generic: bool):
-    """torch's intra-op threads set from ``settings.threads`` for a torch solve, then restored."""
-    if not generic or settings.threads is None or array_module(system) != "torch":
+def torch_threads(system, generic: bool):
+    """A torch solve: torch's own (intra-op) threads at 1, restored afterwards.
+
+    The solver's threads evaluate the blocks instead (torch releases the GIL in its ops):
+    one join per stage rather than an OpenMP barrier per tensor op, which on a loaded
+    machine cost 10x (reports/BENCHMARKS.md).
+    """
+    if not generic or array_module(system) != "torch":
         yield
         return
-    import torch
-
+    import torch  # only a torch system's solve imports it
     before = torch.get_num_threads()
-    torch.set_num_threads(settings.threads)
+    torch.set_num_threads(1)
     try:
         yield
     finally:
@@ -144,8 +145,8 @@ class GenericStage:
     The Hamiltonian is called on blocks of leading-axis slabs of about
     :data:`BLOCK_NODES` nodes rather than once on the whole grid: the formula's
     temporaries then stay in cache and need no fresh pages, which halves numpy's time and
-    cuts torch's several-fold (measured in reports/BENCHMARKS.md); numpy blocks are
-    spread over the solver's threads (ufuncs release the GIL), torch's use its own threads.
+    cuts torch's several-fold (measured in reports/BENCHMARKS.md); the blocks are
+    spread over the solver's threads (numpy's ufuncs and torch's ops release the GIL).
 
     ``profile``: set it to a dict to accumulate seconds per piece (:data:`PIECES`).
     """
@@ -172,7 +173,7 @@ class GenericStage:
                                 tuple(bridge.wrap(c[cut]) for c in p)))
         threads = nb.get_num_threads()
         self.pool = (ThreadPoolExecutor(threads, thread_name_prefix="gridsolver-hamiltonian")
-                     if bridge.torch is None and threads > 1 and len(self.blocks) > 1 else None)
+                     if threads > 1 and len(self.blocks) > 1 else None)
         self.target = np.ascontiguousarray(target, dtype).reshape(-1)
         self.obstacle = self.target if obstacle is None else np.ascontiguousarray(obstacle, dtype).reshape(-1)
         self.half_scale = (0.5 * marcher.deriv_scale).astype(dtype)  # also halves p- + p+

@@ -48,8 +48,9 @@ class SolverSettings:
     dtype : {"float64", "float32"}
         Working precision.
     threads : int or None
-        numba threads (and torch's, on the generic path of a torch system); ``None``
-        keeps the libraries' defaults (all cores).
+        numba threads, which also evaluate the generic path's Hamiltonian blocks (a
+        torch system's ops then run on one torch thread each); ``None`` keeps numba's
+        default (all cores).
     kernel : {"auto", "generic"}
         ``auto``: the fused, generated kernel for control-affine systems (whose
         methods take numpy) and the generic path (the system's own batched

@@ -112,7 +112,7 @@ def solve(
     if settings.threads is not None:
         numba.set_num_threads(min(settings.threads, numba.config.NUMBA_NUM_THREADS))
 
-    with torch_threads(system, settings, generic):
+    with torch_threads(system, generic):
         return _march(system, grid, times, settings, problem, progress, save_times, generic, n_saved)
 
 

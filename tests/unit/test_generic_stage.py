@@ -128,18 +128,22 @@ class TorchOnlyDrift2D(Drift2D):
 def test_a_torch_only_system_solves_like_its_numpy_twin():
     grid = Grid.for_system(Drift2D(), (41, 40))
     settings = gs.SolverSettings(threads=1)
-    before = torch.get_num_threads()
     with pytest.raises(TypeError, match="torch-only"):
         TorchOnlyDrift2D().hamiltonian(grid.components(sparse=True), (0.0, 0.0), np)
     TorchOnlyDrift2D.threads_seen.clear()
-    torch_vf = gs.solve(TorchOnlyDrift2D(), grid, [0.0, 0.25, 0.5], settings)
+    original = torch.get_num_threads()
+    torch.set_num_threads(2)
+    try:
+        torch_vf = gs.solve(TorchOnlyDrift2D(), grid, [0.0, 0.25, 0.5], settings)
+        assert torch.get_num_threads() == 2  # torch got its own setting back ...
+    finally:
+        torch.set_num_threads(original)
+    assert set(TorchOnlyDrift2D.threads_seen) == {1}  # ... after running on one thread
     numpy_vf = gs.solve(Drift2D(), grid, [0.0, 0.25, 0.5], settings)
     assert torch_vf.metadata["kernel"] == "generic" and torch_vf.metadata["array_module"] == "torch"
     assert np.abs(torch_vf.final - torch_vf.values[0]).max() > 0.1
     # torch's and numpy's sqrt/sin/abs loops round differently in the last bit
     np.testing.assert_allclose(torch_vf.values, numpy_vf.values, rtol=0, atol=1e-12)
-    assert set(TorchOnlyDrift2D.threads_seen) == {1}  # torch ran on the solver's threads ...
-    assert torch.get_num_threads() == before  # ... and got its own setting back
 
 
 def test_which_path_a_system_takes():
@@ -159,11 +163,13 @@ def test_the_hamiltonian_in_blocks_and_threads_changes_nothing(system, monkeypat
 
     grid = Grid.for_system(system, (41, 40))
     whole = gs.solve(system, grid, [0.0, 0.25], gs.SolverSettings(threads=1))
+    TorchOnlyDrift2D.threads_seen.clear()
     seen = []
     monkeypatch.setattr(generic, "BLOCK_NODES", 200)  # 5 leading slabs of 40 nodes a block
     close = generic.GenericStage.close
     monkeypatch.setattr(generic.GenericStage, "close", lambda self: (
         seen.append((len(self.blocks), self.pool is not None)), close(self)))
     blocked = gs.solve(system, grid, [0.0, 0.25], gs.SolverSettings(threads=2))
-    assert seen[-1] == (9, system.array_module != "torch")  # numpy blocks go to a thread pool
+    assert seen[-1] == (9, True)  # the blocks go to a thread pool ...
+    assert set(TorchOnlyDrift2D.threads_seen) <= {1}  # ... whose torch ops run on one thread each
     np.testing.assert_array_equal(blocked.values, whole.values)
