@@ -29,7 +29,7 @@ import numpy as np
 from reachbench.core.cfl import max_cfl_rate
 from reachbench.core.errors import UsageError
 from reachbench.core.systems import ControlAffineSystem
-from .kernels import _JIT, _segment_start, row_derivatives
+from .kernels import _JIT, _first_row, _segment_start, row_derivatives
 
 ARRAY_MODULES = ("any", "numpy", "torch")
 
@@ -237,9 +237,7 @@ def lf_costates(vin, p, acc, alpha_rows, alpha_const, alpha_row, shape, pstr, g,
         idx = np.zeros(max(nd - 1, 1), np.int64)
         for q in range(ch * per, min(n_segments, ch * per + per)):
             base, rows, nk = _segment_start(q, shape, pstr, g, rows_per, idx)
-            row0 = 0
-            for d in range(nd - 1):
-                row0 = row0 * shape[d] + idx[d]
+            row0 = _first_row(shape, idx)
             for axis in range(nd):
                 row_derivatives(vin, base, pstr[axis], nk, f[axis], ie[axis], scheme, K, bm, bp)
                 a0 = alpha_const[axis]
@@ -275,19 +273,15 @@ def lf_costates(vin, p, acc, alpha_rows, alpha_const, alpha_row, shape, pstr, g,
 def lf_update(out, vin, vbase, ham, acc, a, b, dt, target, obstacle, clamp, shape, pstr, g,
               rows_per, n_segments, nchunks):
     """``out = a vbase + b (vin + dt (ham + acc))`` on the padded interior, then the clamp."""
-    nd = shape.shape[0]
-    n_last = shape[nd - 1]
-    pitch = n_last + 2 * g
+    n_last = shape[-1]
     per = (n_segments + nchunks - 1) // nchunks
     for ch in nb.prange(nchunks):
-        idx = np.zeros(max(nd - 1, 1), np.int64)
+        idx = np.zeros(max(shape.shape[0] - 1, 1), np.int64)
         for q in range(ch * per, min(n_segments, ch * per + per)):
             base, rows, nk = _segment_start(q, shape, pstr, g, rows_per, idx)
-            row0 = 0
-            for d in range(nd - 1):
-                row0 = row0 * shape[d] + idx[d]
+            row0 = _first_row(shape, idx)
             for jj in range(rows):
-                c = base + jj * pitch
+                c = base + jj * (n_last + 2 * g)
                 o = (row0 + jj) * n_last
                 ov, vi, vb = out[c:c + n_last], vin[c:c + n_last], vbase[c:c + n_last]
                 h, ac = ham[o:o + n_last], acc[o:o + n_last]

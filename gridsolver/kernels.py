@@ -1,8 +1,8 @@
 """numba building blocks: WENO/ENO derivatives, segments, coefficients, ghost cells.
 
 The fused stage kernel itself is generated per system structure
-(:mod:`gridsolver.codegen`) from these pieces; :func:`derivatives` serves the
-generic (non-affine) path.
+(:mod:`gridsolver.codegen`) from these pieces; :mod:`gridsolver.generic` builds the
+generic path's passes from them too.
 
 Arrays live in a padded layout (``g`` ghost layers per side of every axis), flat and
 C-ordered. A *row* is a line of nodes along the last (contiguous) axis, and a
@@ -216,6 +216,15 @@ def _segment_start(q, shape, pstr, g, rows_per, idx):
     return base, rows, (rows - 1) * (n_last + 2 * g) + n_last
 
 
+@nb.njit(inline="always", **_JIT)
+def _first_row(shape, idx):
+    """Row number, in the unpadded C order, of the segment whose multi-index is ``idx``."""
+    row = 0
+    for d in range(shape.shape[0] - 1):
+        row = row * shape[d] + idx[d]
+    return row
+
+
 @nb.njit(**_JIT)
 def _materialise(cb, cdata, coff, cstr, idx, rows, n_last, g):
     """Copy each compact coefficient's values along the segment into ``cb``."""
@@ -236,32 +245,6 @@ def _materialise(cb, cdata, coff, cstr, idx, rows, n_last, g):
                 for k in range(n_last):
                     dst[k] = src[k]
                 dst[n_last:] = 0  # the ghost gap before the next row
-
-
-@nb.njit(parallel=True, **_JIT)
-def derivatives(vin, pm, pp, shape, pstr, g, f, ie, scheme, K, axis, rows_per, n_segments,
-                nchunks):
-    """One-sided derivatives along ``axis`` into unpadded C-order arrays (generic path)."""
-    nd = shape.shape[0]
-    n_last = shape[nd - 1]
-    pitch = n_last + 2 * g
-    L = (rows_per - 1) * pitch + n_last
-    per = (n_segments + nchunks - 1) // nchunks
-    for ch in nb.prange(nchunks):
-        bm = np.empty(L, vin.dtype)
-        bp = np.empty(L, vin.dtype)
-        idx = np.zeros(max(nd - 1, 1), np.int64)
-        for q in range(ch * per, min(n_segments, ch * per + per)):
-            base, rows, nk = _segment_start(q, shape, pstr, g, rows_per, idx)
-            row_derivatives(vin, base, pstr[axis], nk, f[axis], ie[axis], scheme, K, bm, bp)
-            first = 0
-            for d in range(nd - 1):
-                first = first * shape[d] + idx[d]
-            for jj in range(rows):
-                o = (first + jj) * n_last
-                for k in range(n_last):
-                    pm[o + k] = bm[jj * pitch + k]
-                    pp[o + k] = bp[jj * pitch + k]
 
 
 @nb.njit(parallel=True, **_JIT)
