@@ -1,4 +1,4 @@
-"""The generic stage: any system's own batched Hamiltonian, numpy or torch, over the whole grid.
+"""The generic stage: any system's own batched Hamiltonian, numpy or torch, on the grid.
 
 A system without a compiled form (not control-affine, or declared
 ``array_module = "torch"``, or any system under ``SolverSettings(kernel="generic")``)
@@ -95,14 +95,26 @@ def boundary(system, grid, problem: str):
     return full(system.target), (full(system.obstacle) if problem == "brat" else None)
 
 
+class _NumpyBounds:
+    """A torch system as :mod:`reachbench.core.cfl` sees it: its bounds on numpy components."""
+
+    def __init__(self, system):
+        self.system, self.bridge = system, Bridge(system)
+
+    def dissipation_bounds(self, x, xp):
+        x = tuple(self.bridge.wrap(np.array(c, np.float64)) for c in x)
+        alphas = self.bridge.call(self.system.dissipation_bounds, x)
+        return tuple(self.bridge.numpy(a, np.float64) for a in alphas)
+
+
+def numpy_bounds(system):
+    """``system``, or for a torch system a stand-in whose ``dissipation_bounds`` take numpy."""
+    return _NumpyBounds(system) if array_module(system) == "torch" else system
+
+
 def cfl_rate(system, grid) -> float:
-    """``max_x sum_i alpha_i / dx_i`` (:func:`reachbench.core.cfl.max_cfl_rate`) in the system's module."""
-    if array_module(system) != "torch":
-        return max_cfl_rate(system, grid)
-    bridge = Bridge(system)
-    alphas = bridge.call(system.dissipation_bounds, components64(grid, bridge))
-    rate = sum(bridge.numpy(a, np.float64) / h for a, h in zip(alphas, grid.spacings))
-    return float(np.max(np.broadcast_to(rate, grid.shape)))
+    """:func:`reachbench.core.cfl.max_cfl_rate` for any system, torch ones included."""
+    return max_cfl_rate(numpy_bounds(system), grid)
 
 
 @contextlib.contextmanager
@@ -142,13 +154,10 @@ def _pack(alphas, shape, dtype):
 class GenericStage:
     """One TVD-RK stage through the system's own batched Hamiltonian (see the module docstring).
 
-    The Hamiltonian is called on blocks of leading-axis slabs of about
-    :data:`BLOCK_NODES` nodes rather than once on the whole grid: the formula's
-    temporaries then stay in cache and need no fresh pages, which halves numpy's time and
-    cuts torch's several-fold (measured in reports/BENCHMARKS.md); the blocks are
-    spread over the solver's threads (numpy's ufuncs and torch's ops release the GIL).
-
-    ``profile``: set it to a dict to accumulate seconds per piece (:data:`PIECES`).
+    The Hamiltonian runs on blocks of about :data:`BLOCK_NODES` nodes (leading-axis slabs),
+    whose temporaries stay in cache: half numpy's whole-grid time, a fraction of torch's
+    (reports/BENCHMARKS.md); the solver's threads share the blocks (ufuncs and torch ops
+    release the GIL). ``profile``: a dict to accumulate seconds per piece (:data:`PIECES`).
     """
 
     def __init__(self, marcher, target, obstacle):
@@ -156,11 +165,10 @@ class GenericStage:
             raise UsageError("dissipation 'local' needs a control-affine system; use 'global'")
         self.m, grid, dtype = marcher, marcher.grid, marcher.dtype
         self.bridge = bridge = Bridge(marcher.system)
-        x64 = components64(grid, bridge)
-        alphas = bridge.call(marcher.system.dissipation_bounds, x64)
-        self.alphas = _pack([bridge.numpy(a, np.float64) for a in alphas], grid.shape, dtype)
+        alphas = numpy_bounds(marcher.system).dissipation_bounds(grid.components(sparse=True), np)
+        self.alphas = _pack(alphas, grid.shape, dtype)
         # the Hamiltonian works in the solver's precision, like the fused kernel
-        x = [np.array(bridge.numpy(c, np.float64), dtype) for c in x64]
+        x = [np.array(c, dtype) for c in grid.components(sparse=True)]
         self.p = np.empty((grid.ndim, grid.size), dtype)
         self.acc = np.empty(grid.size, dtype)
         self.ham = np.empty(grid.shape, dtype)

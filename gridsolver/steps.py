@@ -13,6 +13,8 @@ import math
 from reachbench.core.cfl import count_steps
 from reachbench.core.errors import ResourceError
 
+from .generic import numpy_bounds
+
 #: Default limit on the steps of one solve (Air3D on 101^3 takes 650).
 DEFAULT_MAX_STEPS = 100_000
 
@@ -34,7 +36,7 @@ def estimated_seconds(grid, settings, steps: int) -> float:
 def check_steps(system, grid, times, settings, max_steps: int | None = None) -> int:
     """The step count; raise :class:`ResourceError` if it exceeds ``max_steps``."""
     limit = DEFAULT_MAX_STEPS if max_steps is None else int(max_steps)
-    steps = count_steps(system, grid, times, settings.cfl)
+    steps = count_steps(numpy_bounds(system), grid, times, settings.cfl)
     if steps > limit:
         what = "an unbounded number of" if not math.isfinite(steps) else f"{steps:,}"
         secs = "" if not math.isfinite(steps) else (

@@ -14,6 +14,7 @@ import pytest
 
 import gridsolver as gs
 from gridsolver.generic import uses_generic
+from gridsolver.steps import check_steps
 from reachbench import Grid, make_system
 from reachbench.core.errors import UsageError
 from reachbench.core.systems import AbstractSystem, Air3D, Box
@@ -140,6 +141,8 @@ def test_a_torch_only_system_solves_like_its_numpy_twin():
         torch.set_num_threads(original)
     assert set(TorchOnlyDrift2D.threads_seen) == {1}  # ... after running on one thread
     numpy_vf = gs.solve(Drift2D(), grid, [0.0, 0.25, 0.5], settings)
+    # the run's step count, checked before any solve, reads the torch system's bounds too
+    assert check_steps(TorchOnlyDrift2D(), grid, [0.0, 0.25, 0.5], settings) == torch_vf.metadata["n_steps"]
     assert torch_vf.metadata["kernel"] == "generic" and torch_vf.metadata["array_module"] == "torch"
     assert np.abs(torch_vf.final - torch_vf.values[0]).max() > 0.1
     # torch's and numpy's sqrt/sin/abs loops round differently in the last bit
