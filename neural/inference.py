@@ -69,6 +69,9 @@ class NeuralValue(AbstractValueModel):
     """
 
     outside = "nan"  # the network was trained on the domain only
+    #: It can answer beyond the box too (``outside="extrapolate"``): rollouts that query a
+    #: foreign model as its own code does (``--query raw``) ask it there.
+    extrapolates = True
 
     def __init__(self, model: ValueModel, batch_size: int = VALUE_BATCH,
                  threads: int | None = None, project: bool = True,

@@ -85,6 +85,12 @@ class EvaluationSettings:
         Maximum rounds of the delta-level recovery (0 disables it).
     seed : int
         Seed of all sampling.
+    states : str or None
+        ``--rollout-states``: a file of the user's own initial states, rolled out instead of
+        a draw (those each solver marks); the statistics then say the sample was given.
+    query : {"raw", "recentred"} or None
+        ``--query`` (:mod:`reachbench.evaluation.rollouts.query`); ``None``: per solver,
+        raw for foreign models, recentred for the project's own.
     record : int
         Trajectories kept for the example-rollout figure.
     verification : {"icra2023", "l4dc2024"} or None
@@ -122,6 +128,8 @@ class EvaluationSettings:
     volume_samples: int | None = None
     mass_samples: int | None = None
     curve_outliers: int = 100
+    states: str | None = None
+    query: str | None = None
 
     #: Defaults per training profile. ``paper`` is Lin & Bansal's recipe (eps 1e-3,
     #: beta 1e-16: N = 75,683 states a round); ``quick`` keeps eps and loosens beta to
@@ -147,7 +155,8 @@ class EvaluationSettings:
                 "beta": "rollout_beta", "rounds": "rollout_rounds", "seed": "rollout_seed",
                 "record": "rollout_record", "band_width": "band_width", "times": "eval_times",
                 "eval_samples": "eval_samples", "delta_method": "delta_method",
-                "rollout_box": "rollout_box", "filter_margin": "filter_margin"}
+                "rollout_box": "rollout_box", "filter_margin": "filter_margin",
+                "states": "rollout_states", "query": "query"}
         keys.update({"verification": "verification", "outliers": "outliers",
                      "volume_samples": "volume_samples", "mass_samples": "mass_samples"})
         preset = options.get("verification")
@@ -175,6 +184,12 @@ class EvaluationSettings:
         if self.disturbance not in DISTURBANCES:
             raise UsageError(f"--rollout-disturbance {self.disturbance!r}: choose from "
                              f"{', '.join(DISTURBANCES)}")
+        if self.states is not None:
+            for value, flag in ((self.verification, "--verification"),
+                                (self.samples, "--rollout-samples")):
+                if value is not None:
+                    raise UsageError(f"{flag} {value!r} with --rollout-states: the states of "
+                                     "the file are the sample (no draw); drop one of them")
         if not (isinstance(self.filter_margin, (int, float)) and math.isfinite(self.filter_margin)
                 and 0.0 <= self.filter_margin <= 1e3):
             raise UsageError(f"--filter-margin {self.filter_margin!r}: use a value margin "

@@ -94,6 +94,12 @@ def _max_steps(value, system) -> None:
         raise UsageError(f"--max-steps {value}: must be a positive integer")
 
 
+def _rollout_states(value, system) -> None:
+    from reachbench.core.state_file import read_states
+
+    read_states(value, system)  # without the system: the file alone (its shape comes later)
+
+
 def _filter_margin(value, system) -> None:
     if system is not None and not hasattr(system, "nominal_control"):
         raise UsageError(f"--filter-margin {value:g}: {system.name} has no nominal "
@@ -244,6 +250,16 @@ OPTIONS: tuple[Option, ...] = (
     Option("rollout_sampling", "draw states the solver marks safe (safe) or roll out a uniform "
            "sample and score its marked-safe part (uniform)", R, str,
            owner=EVALUATION + "EvaluationSettings.sampling", choices=("safe", "uniform")),
+    Option("rollout_states", "roll out exactly the states of FILE (a .npy or .csv of N x n "
+           "states in the system's units) that each solver marks, with no draw of its own; "
+           "every state's outcome goes to rollout_states-SOLVER-DISTURBANCE.csv in the run "
+           "folder", R, str, metavar="FILE", text="a draw", check=_rollout_states),
+    Option("query", "where the rollouts ask a solver about the state: raw (the state itself, "
+           "neither recentred nor clamped into the box, as DeepReach's code asks its network) "
+           "or recentred (multivehicle9d: every car moved so the centroid sits at the origin, "
+           "then clamped)", R, str, choices=("raw", "recentred"),
+           text="raw for models not trained here (a DeepReach checkpoint, a model handed over "
+           "in Python), recentred for the project's own solvers"),
     Option("rollout_disturbance", "worst-case disturbance from the grid reference, from the "
            "solver's own value function, or both", R, str,
            owner=EVALUATION + "EvaluationSettings.disturbance",

@@ -76,6 +76,28 @@ def _solvers(frame) -> list[str]:
 
 
 # -- the content ---------------------------------------------------------------------------------
+def _queries(ev: Mapping[str, Any]) -> str:
+    """One line: where each solver's rollouts asked it about the state (``--query``), and
+    whether the states were given (``--rollout-states``)."""
+    seen: dict[str, str] = {}
+    given = None
+    for key, summary in (ev.get("rollouts") or {}).items():
+        if isinstance(summary, Mapping) and summary.get("query"):
+            seen.setdefault(key.split("/")[0], summary["query"])
+            given = given or (summary.get("states_file") if summary.get("sample") == "given"
+                              else None)
+    if not seen:
+        return ""
+    words = {"raw": "raw (the state itself, neither recentred nor clamped into the box)",
+             "recentred": "recentred (where the game allows; then clamped into the box)"}
+    line = "Rollout queries (--query): " + "; ".join(
+        f"{name} {words.get(q, q)}" for name, q in seen.items()) + "."
+    if given:
+        line += (" Initial states given by --rollout-states, not drawn; each state's "
+                 f"outcome is in {given}.")
+    return line
+
+
 def build_report(frame, manifest: Mapping[str, Any], folder: Path) -> Report:
     """The blocks of a run's report from its metric table and manifest."""
     from reachbench.reporting.tables import by_solver, tau_text
@@ -94,6 +116,8 @@ def build_report(frame, manifest: Mapping[str, Any], folder: Path) -> Report:
         f" on {machine.get('processor', '?')}, {machine.get('cpu_count', '?')} CPUs."))
     if manifest.get("command"):
         rep.blocks.append(Paragraph(f"Command: `{manifest['command']}`"))
+    if _queries(ev):  # how the rollouts asked each model: it decides their verdicts
+        rep.blocks.append(Paragraph(_queries(ev)))
     if _nonfinite(ev):  # first: every number below depends on it
         rep.blocks.append(Paragraph(_nonfinite(ev)))
     lookup = _lookup(frame)

@@ -30,7 +30,7 @@ import numpy as np
 
 from reachbench.core.hashing import canonical_json
 from reachbench.evaluation.rollouts.outcomes import TERMS
-from reachbench.evaluation.rollouts.recentring import recentred
+from reachbench.evaluation.rollouts.query import query_mode, queried
 from reachbench.evaluation.settings import EvaluationSettings
 
 __all__ = ["verify_solver"]
@@ -70,16 +70,27 @@ def _verify(ctx, name, disturbance, settings, horizon, pool) -> dict[str, Any]:
         field = model
     else:  # the reference, nested in a wider solve where there is one (--rollout-box)
         field = ctx.rollout_fields.get(reference, ref_model)
-    # A game invariant under moving every vehicle (collision9d): in the rollouts both
-    # players are asked about the recentred state, so that vehicles leaving the box
-    # together do not leave the fields (the marked states are the model's own values).
+    # --query: a foreign model is asked about the state itself (raw), as its own code
+    # asks it; the project's own solvers about the recentred state of a game invariant
+    # under moving every vehicle (collision9d), so that vehicles leaving the box together
+    # do not leave the fields (the marked states are the model's own values either way).
+    query = query_mode(ctx.request.options, name)
+    ctx.manifest.setdefault("rollout_queries", {})[name] = query
     same = field is model
-    steer = recentred(system, model)
-    field = steer if same else recentred(system, field)
+    steer = queried(system, model, query)
+    field = steer if same else queried(system, field, query)
     rng = np.random.default_rng(settings.seed)
     n = int(settings.samples or settings.scenario_size)
     started = time.perf_counter()
-    if settings.sampling == "safe":
+    given = settings.states is not None
+    if given:  # the user's own states: no draw, those the model marks are rolled out
+        from reachbench.core.state_file import read_states
+
+        drawn = read_states(settings.states, system)
+        v_all = np.asarray(model.value(drawn, horizon), dtype=float)
+        keep = marked(v_all, 0.0, sense)
+        x0, v0 = drawn[keep], v_all[keep]
+    elif settings.sampling == "safe":
         x0, v0, drawn = sample_marked(system, model, n, horizon, rng, sense=sense)
     else:
         drawn = sample_uniform(system, n, rng)
@@ -108,9 +119,12 @@ def _verify(ctx, name, disturbance, settings, horizon, pool) -> dict[str, Any]:
     elapsed = time.perf_counter() - started
     k, u, m = result.failures, result.unverified_count, result.n
     scope = {"disturbance": disturbance}
-    details = canonical_json({"dt": settings.dt, "integrator": "euler", "sampling": settings.sampling,
-                     "seed": settings.seed, "drawn": int(drawn.shape[0]), "horizon": horizon,
-                     "problem": problem})
+    sample = "given" if given else "drawn"
+    details = canonical_json({"dt": settings.dt, "integrator": "euler",
+                              "sampling": "given" if given else settings.sampling,
+                              "seed": settings.seed, "drawn": int(drawn.shape[0]),
+                              "horizon": horizon, "problem": problem, "query": query,
+                              "sample": sample})
     ucb = clopper_pearson_upper(k, m) if m else float("nan")
     ucb_all = clopper_pearson_upper(k + u, m) if m else float("nan")
 
@@ -122,10 +136,10 @@ def _verify(ctx, name, disturbance, settings, horizon, pool) -> dict[str, Any]:
     ctx.add_metric(name, terms["rate"], pct(k), "%", **scope, details=details)
     ctx.add_metric(name, terms["ucb"], 100.0 * ucb, "%", **scope,
                    details=canonical_json({"confidence": 0.95, "method": "clopper-pearson one-sided",
-                                  "counts": "failures"}))
+                                  "counts": "failures", "sample": sample}))
     ctx.add_metric(name, "rollout_unverified_as_failed_ucb_pct", 100.0 * ucb_all, "%", **scope,
                    details=canonical_json({"confidence": 0.95, "method": "clopper-pearson one-sided",
-                                  "counts": "failures + unverified"}))
+                                  "counts": "failures + unverified", "sample": sample}))
     ctx.add_metric(name, "rollout_unverified", u, "count", **scope,
                    details=canonical_json({"meaning": "good outcome after leaving the disturbance "
                                              "field's box while the target was within reach"}))
@@ -146,7 +160,8 @@ def _verify(ctx, name, disturbance, settings, horizon, pool) -> dict[str, Any]:
     # A bound proves one side only: its "V > 0" is no proof of safety, so no conservatism.
     exact = getattr(ctx.request, "reference_plan", None) is None or \
         ctx.request.reference_plan.kind != "bounds"
-    if ref_model is not None and name != reference and disturbance == "reference" and exact:
+    if ref_model is not None and name != reference and disturbance == "reference" and exact \
+            and not given:  # conservatism is a share of the domain: a uniform draw only
         cons = _conservatism(model, ref_model, drawn, horizon, sense)
         truth = "reference V > 0" if sense == "avoid" else "reference V <= 0"
         ctx.add_metric(name, "conservatism_pct", cons, "%", **scope,
@@ -155,12 +170,25 @@ def _verify(ctx, name, disturbance, settings, horizon, pool) -> dict[str, Any]:
              f"{k} of {m} states {terms['claim']} {terms['fail']} ({100.0 * k / max(m, 1):.3g} %), "
              f"{u} unverified (left the reference's box in reach of the target); 95 % upper "
              f"bound {100 * ucb:.3g} %, {100 * ucb_all:.3g} % counting the unverified as "
-             f"failures, {elapsed:.1f} s")
+             f"failures, {elapsed:.1f} s; queried {query}")
     summary = {"problem": problem, "sense": sense, "marked": m, "failures": k, "unverified": u,
-               "dt": settings.dt, "time_s": elapsed}
+               "dt": settings.dt, "time_s": elapsed, "query": query, "sample": sample}
     _save_rollouts(ctx, name, disturbance, result, v0)
     _record_examples(ctx, name, disturbance, result, v0, run, settings)
-    if settings.rounds > 0 and settings.delta_method == "one-pass":
+    if given:
+        from reachbench.evaluation.rollouts.given import write_outcomes
+
+        summary["states_file"] = write_outcomes(ctx.staging, name, disturbance, drawn, v_all,
+                                                keep, result)
+        ctx.note(f"{name} rollouts: the {int(drawn.shape[0])} states of {settings.states} were "
+                 f"given, not drawn: the {TERMS[sense]['ucb']} bound holds for them, not for a "
+                 f"uniform sample of the domain; each state's outcome is in "
+                 f"{summary['states_file']}")
+        if settings.rounds > 0:
+            ctx.note(f"{name} delta-level recovery skipped: it draws its own samples beyond "
+                     "each level, and --rollout-states gives the sample")
+            summary["delta"] = {"skipped": "given states (--rollout-states)"}
+    elif settings.rounds > 0 and settings.delta_method == "one-pass":
         from reachbench.evaluation.certify.protocols import one_pass
 
         # a uniform rollout sample is the one pass's own sample: not drawn twice

@@ -119,6 +119,7 @@ class _Packer:
         from reachbench.core.projection import ProjectedValue
         from reachbench.core.systems import AbstractSystem
         from reachbench.core.value import ValueFunction
+        from reachbench.evaluation.rollouts.query import AsIs
         from reachbench.evaluation.rollouts.recentring import Recentred
 
         if isinstance(obj, AbstractSystem):
@@ -138,6 +139,8 @@ class _Packer:
         if type(obj) is Recentred:
             return {"kind": "recentred", "model": self.add(obj.model),
                     "system": self.add(obj.system)}
+        if type(obj) is AsIs:
+            return {"kind": "raw", "model": self.add(obj.model)}
         if type(obj).__name__ == "NeuralValue" and type(obj).__module__ == "neural.inference":
             return self._neural(obj)
         raise UsageError(f"--scheduler/--rollout-workers: a {type(obj).__name__} cannot be sent "
@@ -224,6 +227,10 @@ def _build(node: dict[str, Any], get) -> Any:
         from reachbench.evaluation.rollouts.recentring import Recentred
 
         return Recentred(get(node["model"]), get(node["system"]))
+    if kind == "raw":
+        from reachbench.evaluation.rollouts.query import AsIs
+
+        return AsIs(get(node["model"]))
     if kind == "neural":
         return _build_neural(node, get)
     raise RuntimeError(f"rollout worker: unknown packed node {kind!r}")

@@ -22,7 +22,9 @@ Protocol (Lin & Bansal, "Generating formal safety assurances for high-dimensiona
   ``V(x0, T) <= 0`` (the solver claims the target can be reached).
 * **Leaving the box**: the dynamics keep using the true state (``l`` is known
   everywhere); the controller's gradient queries see the state clamped to the
-  domain box, the same for every solver, the disturbance field's see it clamped
+  domain box, the same for every solver (a controller of raw queries,
+  :class:`~reachbench.evaluation.rollouts.query.AsIs`: the state itself, as DeepReach's
+  code asks its network), the disturbance field's see it clamped
   to the field's own box (its grid's: a reference solved on a larger box is
   used there). A good outcome reached after leaving the field's box while the
   outcome was still open is *unverified*.
@@ -232,7 +234,8 @@ def _simulate_chunk(system, x, controller, disturbance, rules, early_stop, horiz
             x, rows = x[perm], rows[perm]
             track.take(perm)
         tau = horizon - k * dt
-        query = clamp_to_domain(system, x)
+        # a raw controller (--query raw) is asked about the state itself, as DeepReach does
+        query = x if getattr(controller, "raw", False) else clamp_to_domain(system, x)
         p_u = controller.gradient(query, tau)
         if not rules.adversary:  # no disturbance: its (empty) input needs no field's gradient
             p_d = p_u
