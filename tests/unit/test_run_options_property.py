@@ -77,6 +77,8 @@ OPTIONS = {
     "--rollout-dt": _small("0.0025", "0.01", "0.003"),
     "--rollout-sampling": st.sampled_from(["safe", "uniform", "all"]),
     "--rollout-disturbance": st.sampled_from(["reference", "own", "both", "none"]),
+    "--rollout-states": st.sampled_from(["missing.npy", "file.txt", "garbage.pt", "", "mine"]),
+    "--query": st.sampled_from(["raw", "recentred", "clamp", ""]),
     "--rollout-epsilon": _small("0.05", "0.001", "1e-12"),
     "--rollout-beta": _small("1e-4", "0.5"),
     "--rollout-rounds": _small("0", "1", "2") | st.just("1000"),
