@@ -52,7 +52,9 @@ def test_the_default_query_is_raw_for_foreign_models_only():
     assert query_mode({"query": "raw"}, "grid") == "raw"
     system = make_system("multivehicle9d")
     assert isinstance(queried(system, object(), "recentred"), Recentred)
-    assert isinstance(queried(system, object(), "raw"), AsIs)
+    assert isinstance(queried(system, _Network(), "raw"), AsIs)
+    grid = object()  # a model that cannot answer beyond its box keeps its own rule
+    assert queried(system, grid, "raw") is grid
     with pytest.raises(ValueError, match="query='clamped'"):
         queried(system, object(), "clamped")
 

@@ -82,9 +82,16 @@ def query_mode(options: Mapping[str, Any], name: str) -> str:
 
 
 def queried(system, model: Any, mode: str) -> Any:
-    """``model`` wrapped so that the rollouts ask it about states as ``mode`` says."""
+    """``model`` wrapped so that the rollouts ask it about states as ``mode`` says.
+
+    ``raw``: a model that ``extrapolates`` (a network) in :class:`AsIs`; any other as it is,
+    unrecentred (a grid clamps to its own box, which may be wider than the domain: a
+    ``--rollout-box`` field, whose box the rollouts must still see).
+    """
     if mode == "raw":
-        return model if isinstance(model, AsIs) else AsIs(model)
+        if isinstance(model, AsIs) or not getattr(model, "extrapolates", False):
+            return model
+        return AsIs(model)
     if mode == "recentred":
         return recentred(system, model)
     raise ValueError(f"query={mode!r}: choose from {', '.join(QUERIES)}")
