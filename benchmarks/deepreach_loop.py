@@ -124,12 +124,21 @@ def boundary(run: DeepReachRun, x: torch.Tensor) -> torch.Tensor:
     return torch.stack(pairs, -1).min(-1).values - run.radius
 
 
+def model_input(run: DeepReachRun, t: float, x: torch.Tensor) -> torch.Tensor:
+    """``coord_to_input``: ``(t, (x - state_mean) / state_var)``, time-to-go first."""
+    return torch.cat([torch.full_like(x[..., :1], t), (x - run.state_mean) / run.state_var], -1)
+
+
+def value(run: DeepReachRun, t: float, x: torch.Tensor) -> torch.Tensor:
+    """``io_to_value``: ``V(x, t)`` alone (no gradient)."""
+    with torch.no_grad():
+        out = VALUE_VAR / VALUE_NORMTO * network(run, model_input(run, t, x))
+        return out + (boundary(run, x) if run.diff_model else VALUE_MEAN)
+
+
 def value_and_dvds(run: DeepReachRun, t: float, x: torch.Tensor):
     """``V(x, t)`` and ``dV/dx`` by autograd through the model input (``io_to_dv``)."""
-    coords = torch.cat([torch.full_like(x[..., :1], t), x], -1)
-    inputs = coords.clone()
-    inputs[..., 1:] = (coords[..., 1:] - run.state_mean) / run.state_var
-    inputs.requires_grad_(True)
+    inputs = model_input(run, t, x).requires_grad_(True)
     out = network(run, inputs)
     (grad,) = torch.autograd.grad(out.sum(), inputs)
     scale = VALUE_VAR / VALUE_NORMTO

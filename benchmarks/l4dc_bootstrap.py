@@ -48,7 +48,8 @@ def main(argv=None) -> int:
     import deepreach_loop as dl
 
     folder = Path(args.folder)
-    (path,) = list((folder / "rollouts").glob("neural-*.npz"))
+    (path,) = [p for p in (folder / "rollouts").glob("neural-*.npz")
+               if not p.stem.endswith("-examples")]  # the one pass's own (uniform) sample
     saved = np.load(path)
     manifest = json.loads((folder / "manifest.json").read_text())
     delta = manifest["evaluation"]["rollouts"][f"neural/{path.stem.split('-', 1)[1]}"]["delta"]
@@ -59,13 +60,10 @@ def main(argv=None) -> int:
     rng = np.random.default_rng(args.seed)
     lo = np.array([-1.0] * (run.state_dim - len(dl.headings(run))) + [-np.pi] * len(dl.headings(run)))
     vol = []
-    with torch.no_grad():
-        for s in range(0, args.volume, 20_000):
-            x = torch.tensor(rng.uniform(lo, -lo, (min(20_000, args.volume - s), lo.size)),
-                             dtype=dl.DTYPE)
-            coords = torch.cat([torch.ones_like(x[:, :1]) * run.tmax, x / run.state_var], -1)
-            vol.append((dl.network(run, coords) * dl.VALUE_VAR / dl.VALUE_NORMTO
-                        + dl.VALUE_MEAN).double().numpy())
+    for s in range(0, args.volume, 20_000):
+        x = torch.tensor(rng.uniform(lo, -lo, (min(20_000, args.volume - s), lo.size)),
+                         dtype=dl.DTYPE)
+        vol.append(dl.value(run, run.tmax, x).double().numpy())
     vol = np.sort(np.concatenate(vol))
 
     def volume(level: float) -> float:
@@ -73,15 +71,22 @@ def main(argv=None) -> int:
 
     print(f"N = {n:,}, marked {saved['value'].size:,}, violators {viol.size}, "
           f"volume states {vol.size:,}, bootstrap {args.boot}; learned {volume(0.0):.2f} %")
-    print("| k | level | assured safe volume % | bootstrap median | 5-95 % |")
-    print("|---|---|---|---|---|")
+    curve = folder / "outlier_curves" / f"{path.stem}.npz"  # the run's own eps and volume
+    run_curve = dict(np.load(curve)) if curve.is_file() else None
+    print("| k | certified eps | level | assured safe volume % (run; here) | bootstrap median "
+          "| 5-95 % |")
+    print("|---|---|---|---|---|---|")
     ones = np.ones(viol.size, dtype=np.int64)
     draws = rng.binomial(n, 1.0 / n, size=(args.boot, viol.size))
     for k in range(args.k + 1):
         level = order_statistic(viol, ones, k)
         boot = np.array([volume(order_statistic(viol, c, k)) for c in draws])
         lo5, med, hi95 = np.percentile(boot, [5, 50, 95])
-        print(f"| {k} | {level:.4f} | {volume(level):.2f} | {med:.2f} | {lo5:.2f}-{hi95:.2f} |")
+        eps, ours = ("", "")
+        if run_curve is not None and k < len(run_curve["k"]):
+            eps, ours = f"{run_curve['epsilon'][k]:.3g}", f"{run_curve['volume_pct'][k]:.2f}; "
+        print(f"| {k} | {eps} | {level:.4f} | {ours}{volume(level):.2f} | {med:.2f} "
+              f"| {lo5:.2f}-{hi95:.2f} |")
     return 0
 
 
