@@ -75,7 +75,8 @@ def _verify(ctx, name, disturbance, settings, horizon, pool) -> dict[str, Any]:
     # under moving every vehicle (collision9d), so that vehicles leaving the box together
     # do not leave the fields (the marked states are the model's own values either way).
     query = query_mode(ctx.request.options, name)
-    ctx.manifest.setdefault("rollout_queries", {})[name] = query
+    if isinstance(getattr(ctx, "manifest", None), dict):  # a stage's context (tests: stand-ins)
+        ctx.manifest.setdefault("rollout_queries", {})[name] = query
     same = field is model
     steer = queried(system, model, query)
     field = steer if same else queried(system, field, query)
