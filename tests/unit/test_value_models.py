@@ -21,7 +21,7 @@ ROOT = Path(__file__).resolve().parents[2]
 #: What each class gave a caller that named no rule, before the rule was declared.
 BEFORE = {"ValueFunction": "nan", "NeuralValue": "nan", "ProjectedValue": "clamp",
           "BoundValue": "clamp", "NestedValue": "clamp", "GridGradient": "clamp",
-          "NestedGradient": "clamp", "_FastLow": "clamp", "Recentred": None}
+          "NestedGradient": "clamp", "_FastLow": "clamp", "Recentred": None, "AsIs": None}
 
 
 def _value_model_classes() -> dict[str, str]:
