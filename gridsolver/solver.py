@@ -9,6 +9,9 @@ Discretisation (documented for users in the README):
   equal steps no longer than that;
 * clamp order: once per full TVD-RK step (as hj_reachability, helperOC and
   OptimizedDP do), BRT ``V <- min(V, l)``; BRAT ``V <- max(min(V, l), g)``; BRS none.
+
+One module over 300 lines: ``solve`` and the padded buffers it steps (``_Marcher``) are one
+concept; the generic path's stage lives in :mod:`gridsolver.generic`.
 """
 
 from __future__ import annotations
