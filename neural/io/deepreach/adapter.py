@@ -14,7 +14,10 @@ From the class:
 * ``boundary_fn`` -> the target; ``dsdt`` -> the dynamics;
 * ``optimal_control`` / ``optimal_disturbance`` -> the optimal inputs; the input boxes are
   the hull of the optimal inputs at the unit and random costates over a sample of the
-  domain (DeepReach classes declare no input set; bang-bang inputs give the box exactly);
+  domain (DeepReach classes declare no input set; bang-bang inputs give the box exactly).
+  A player of two or more inputs whose optima at ``+-p`` (random ``p``) lie on one sphere
+  about one centre ``c = (u*(p) + u*(-p)) / 2`` at every state, not only on the corners
+  of their hull, is a disc player: its set is that :class:`Ball` (its box, the ball's);
 * ``hamiltonian``; one that raises ``NotImplementedError`` (as the published classes do)
   is replaced by ``H = p . dsdt(x, u*(p), d*(p))``;
 * Lax-Friedrichs bounds: the class's own ``dissipation_bounds(state)`` (an ``(N, n)``
@@ -27,7 +30,8 @@ The class's code runs on its first calls here (the probes), so a class that rais
 fails in one line before any solve. The system's parameters (what every cache key
 holds) include the sha256 of the user's ``dynamics.py``.
 
-A little over 300 lines: the system and the probes that fill it in are read together.
+About 370 lines: the system and the probes that fill it in (input sets included) are read
+together.
 """
 
 from __future__ import annotations
@@ -42,6 +46,7 @@ import torch
 
 from reachbench.core.errors import UsageError
 from reachbench.core.systems.base import MODES, AbstractSystem, Box, param
+from reachbench.core.systems.input_bounds import Ball
 
 from .user_module import build_dynamics, import_dynamics
 
@@ -83,6 +88,14 @@ class DeepReachSystem(AbstractSystem):
     @property
     def disturbance_box(self) -> Box:
         return self._boxes[1]
+
+    @property
+    def control_set(self) -> Box | Ball:
+        return self._sets[0]
+
+    @property
+    def disturbance_set(self) -> Box | Ball:
+        return self._sets[1]
 
     def target(self, x, xp):
         state, back = _batch(x, xp)
@@ -233,19 +246,24 @@ def _probe(system) -> dict[str, Any]:
     units = torch.cat([torch.eye(n), -torch.eye(n)]).double()
     costates = [units[k].expand(x.shape[0], n) for k in range(2 * n)]
     costates.append(torch.from_numpy(rng.normal(size=(x.shape[0], n))))
-    boxes, played = [], []
+    costates.append(-costates[-1])  # the pair +-p finds a ball's centre
+    boxes, sets, played = [], [], []
     for which, method, dim_attr in ((0, "optimal_control", "control_dim"),
                                     (1, "optimal_disturbance", "disturbance_dim")):
         m = int(getattr(dyn, dim_attr, 0) or 0)
         if m == 0:
             boxes.append(Box((), ()))
+            sets.append(boxes[-1])
             played.append([x.new_zeros(x.shape[0], 0)] * len(costates))
             continue
         inputs = [_columns(_call(system, method, x, p), x.shape[0], m, x) for p in costates]
         allu = torch.cat(inputs)
-        boxes.append(Box(tuple(allu.min(0).values.tolist()), tuple(allu.max(0).values.tolist())))
+        ball = _ball_of(inputs[-2], inputs[-1])
+        sets.append(ball or Box(tuple(allu.min(0).values.tolist()),
+                                tuple(allu.max(0).values.tolist())))
+        boxes.append(ball.box if ball else sets[-1])
         played.append(inputs)
-    out["_boxes"] = tuple(boxes)
+    out["_boxes"], out["_sets"] = tuple(boxes), tuple(sets)
     f = _call(system, "dsdt", x, played[0][-1], played[1][-1])
     l = _call(system, "boundary_fn", x)
     if tuple(getattr(f, "shape", ())) != (x.shape[0], n) or \
@@ -267,6 +285,30 @@ def _probe(system) -> dict[str, Any]:
                          f"({x.shape[0]}, {n})")
     out["alpha_max"] = tuple(float(v) for v in a.abs().max(0).values)  # what the notes show
     return out
+
+
+def _ball_of(plus: torch.Tensor, minus: torch.Tensor) -> Ball | None:
+    """The :class:`Ball` the optimal inputs ``plus = u*(p)``, ``minus = u*(-p)`` (``(N, m)``)
+    lie on, or ``None``.
+
+    A ball's optimum is ``c -+ r s / |s|`` (``s = B^T p``): the midpoint of the pair is the
+    centre and each lies at ``r`` from it. Bang-bang inputs of a box lie at one distance
+    from its centre too, but on its corners: a set whose every input sits on a corner is
+    left a box; so are a centre or radius that change with the state.
+    """
+    if plus.shape[1] < 2 or not (torch.isfinite(plus).all() and torch.isfinite(minus).all()):
+        return None
+    centre = 0.5 * (plus + minus)
+    c = centre.mean(0)
+    dev = (plus - c).abs()
+    radius = (plus - c).norm(dim=1)
+    r = float(radius.max())
+    tol = 1e-7 * (1.0 + r + float(c.abs().max()))
+    if r <= tol or float((centre - c).abs().max()) > tol or float(radius.min()) < r - tol:
+        return None
+    if bool(((dev - dev.max(0).values).abs() <= tol).all()):  # every input on a corner
+        return None
+    return Ball(tuple(c.tolist()), r)
 
 
 def _periodic(system, x: torch.Tensor, widths: np.ndarray) -> tuple[int, ...]:

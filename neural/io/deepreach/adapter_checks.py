@@ -6,7 +6,7 @@ at random costates and at the gradients of the run's network:
 
 * ``class-hamiltonian``: ``hamiltonian(x, p) = p . dsdt(x, u*, d*)`` (where the class has
   its own ``hamiltonian``);
-* ``class-inputs``: no input drawn from the input boxes does better for its player than
+* ``class-inputs``: no input drawn from the input sets (boxes, or balls) does better for its player than
   ``optimal_control`` / ``optimal_disturbance`` (avoid: the control maximises
   ``p . dsdt``, the disturbance minimises it; reach: the reverse);
 * ``class-boundary``: ``io_to_value(coord_to_input(t = 0, x))`` against ``boundary_fn(x)``
@@ -22,6 +22,8 @@ from __future__ import annotations
 import numpy as np
 import torch
 
+from reachbench.core.systems.input_bounds import Ball, ball_draws
+
 #: The relative tolerance of the comparisons (float32 networks, float64 dynamics).
 RTOL = 1e-6
 DRAWS = 20
@@ -32,9 +34,13 @@ def _states(system, n: int, rng) -> torch.Tensor:
     return torch.from_numpy(lo + (hi - lo) * rng.random((n, system.state_dim)))
 
 
-def _draw(box, n: int, rng) -> torch.Tensor:
-    lo, hi = np.array(box.lo), np.array(box.hi)
-    return torch.from_numpy(lo + (hi - lo) * rng.random((n, box.dim)))
+def _draw(system, which: int, n: int, rng) -> torch.Tensor:
+    """``n`` inputs of player ``which`` drawn from its set: uniform in its box or ball."""
+    own = system._sets[which]
+    if isinstance(own, Ball):
+        return torch.from_numpy(np.stack(ball_draws(own, n, rng), -1))
+    lo, hi = np.array(own.lo), np.array(own.hi)
+    return torch.from_numpy(lo + (hi - lo) * rng.random((n, own.dim)))
 
 
 def _share(mask: torch.Tensor, what: str, worst: float) -> str:
@@ -78,13 +84,12 @@ def check_inputs(system, model=None, seed: int = 1, n: int = 256) -> list[str]:
         best = (p * system.dyn.dsdt(x, u, d)).sum(-1)
         scale = RTOL * (1 + best.abs())
         for which, role in ((0, 1.0), (1, -1.0)):
-            box = system._boxes[which]
-            if box.dim == 0:
+            if system._boxes[which].dim == 0:
                 continue
             sense = role * (1.0 if system.mode == "avoid" else -1.0)
             beaten, gain = torch.zeros(n, dtype=torch.bool), 0.0
             for _ in range(DRAWS):
-                alt = _draw(box, n, rng)
+                alt = _draw(system, which, n, rng)
                 f = system.dyn.dsdt(x, alt, d) if which == 0 else system.dyn.dsdt(x, u, alt)
                 better = sense * ((p * f).sum(-1) - best)
                 beaten |= better > scale
@@ -92,7 +97,8 @@ def check_inputs(system, model=None, seed: int = 1, n: int = 256) -> list[str]:
             if beaten.any():
                 name = "optimal_control" if which == 0 else "optimal_disturbance"
                 verb = "maximise" if sense > 0 else "minimise"
-                out.append(f"{system.class_name}.{name}: an input drawn from its box does "
+                out.append(f"{system.class_name}.{name}: an input drawn from its "
+                           f"{'ball' if isinstance(system._sets[which], Ball) else 'box'} does "
                            f"better (it must {verb} dvds . dsdt in {system.mode} mode) with "
                            + _share(beaten, label, gain))
     return out
@@ -124,7 +130,7 @@ def check_dissipation(system, model=None, seed: int = 3, n: int = 512) -> list[s
     alphas = torch.stack([torch.as_tensor(np.broadcast_to(a, (n,)).copy()) for a in alphas], -1)
     worst = torch.zeros_like(x)
     for _ in range(DRAWS):
-        u, d = (_draw(system._boxes[k], n, rng) for k in (0, 1))
+        u, d = (_draw(system, k, n, rng) for k in (0, 1))
         worst = torch.maximum(worst, system.dyn.dsdt(x, u, d).abs().double())
     out = []
     for i in range(system.state_dim):
