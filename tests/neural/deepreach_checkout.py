@@ -173,6 +173,20 @@ def state_dict(width=16, num_hl=1, n_in=4, seed=0, output_scale=1.0):
     return sd
 
 
+def sine_by_hand(state, h):
+    """A SingleBVPNet state dict's output at inputs ``h`` (N, k) in numpy float64: the
+    layers ``net.net.{i}.0``, ``sin(30 z)`` between them; returns (N,)."""
+    import numpy as np
+
+    n = len(state) // 2
+    for i in range(n):
+        w, b = (state[f"net.net.{i}.0.{k}"].double().numpy() for k in ("weight", "bias"))
+        h = h @ w.T + b
+        if i < n - 1:
+            h = np.sin(30.0 * h)
+    return h[:, 0]
+
+
 def write_run(root: Path, options=None, sd=None) -> Path:
     """A run folder: ``orig_opt.pickle`` (a plain Namespace) and ``model_final.pth``."""
     (root / "training" / "checkpoints").mkdir(parents=True)

@@ -18,7 +18,7 @@ import pytest
 import torch
 
 from ball_systems import write_source
-from deepreach_checkout import state_dict, write_checkout, write_run
+from deepreach_checkout import sine_by_hand, state_dict, write_checkout, write_run
 from reachbench.cli import main
 
 CHANNELS = ["t", "x", "y", "vx", "vy", "sin(theta)", "cos(theta)", "omega"]
@@ -66,13 +66,7 @@ def _by_hand(x, t):
     z = (x - np.array(MEAN)) / np.array(VAR)
     h = np.stack([t, z[:, 0], z[:, 1], z[:, 2], z[:, 3], np.sin(x[:, 4]), np.cos(x[:, 4]),
                   z[:, 5]], 1)
-    n = len(SD) // 2
-    for i in range(n):
-        w, b = (SD[f"net.net.{i}.0.{k}"].double().numpy() for k in ("weight", "bias"))
-        h = h @ w.T + b
-        if i < n - 1:
-            h = np.sin(30.0 * h)
-    return h[:, 0] * 0.5 / 0.02
+    return sine_by_hand(SD, h) * 0.5 / 0.02
 
 
 def _ran(folder: Path) -> pd.DataFrame:

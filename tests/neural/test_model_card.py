@@ -24,6 +24,7 @@ from reachbench.core.card import ModelCard, card_from_dict, read_card, to_toml
 from reachbench.core.errors import UsageError
 from reachbench.core.systems import make_system
 
+from deepreach_checkout import sine_by_hand
 from test_run_folders import FAST, SHARED, _state_dict, make_run
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -126,13 +127,7 @@ def _by_hand(state, x, t, mean, var, scale, goal_r):
     theta = (x[:, 2] + math.pi) % (2 * math.pi) - math.pi
     z = (np.stack([x[:, 0], x[:, 1], theta], 1) - mean) / var
     h = np.stack([t, z[:, 0], z[:, 1], np.sin(x[:, 2]), np.cos(x[:, 2]), 0 * t], 1)
-    n = len(state) // 2
-    for i in range(n):
-        w, b = (state[f"net.net.{i}.0.{k}"].double().numpy() for k in ("weight", "bias"))
-        h = h @ w.T + b
-        if i < n - 1:
-            h = np.sin(30.0 * h)
-    return h[:, 0] * scale + np.hypot(x[:, 0], x[:, 1]) - goal_r
+    return sine_by_hand(state, h) * scale + np.hypot(x[:, 0], x[:, 1]) - goal_r
 
 
 def test_channels_per_axis_normalisation_and_the_diff_form_match_a_hand_computation(tmp_path):
