@@ -12,7 +12,7 @@ at random costates and at the gradients of the run's network:
 * ``class-boundary``: ``io_to_value(coord_to_input(t = 0, x))`` against ``boundary_fn(x)``
   (an error above ``GROSS`` of the range of ``l`` is a failure);
 * ``class-dissipation``: the Lax-Friedrichs bounds (the class's or the estimate) against
-  ``|dsdt_i|`` at random inputs of the boxes.
+  ``|dsdt_i|`` at random inputs of the sets (boxes, or balls).
 
 Each returns its failures, one line each, relative to the magnitudes involved.
 """
@@ -138,7 +138,7 @@ def check_dissipation(system, model=None, seed: int = 3, n: int = 512) -> list[s
         bad = excess > RTOL * (1 + worst[:, i])
         if bad.any():
             out.append(f"dissipation bound of axis {i} ({system.axis_names[i]}) is below "
-                       f"|dsdt_{i}| at inputs drawn from the boxes "
+                       f"|dsdt_{i}| at inputs drawn from the input sets "
                        + _share(bad, "", float(excess.max())).replace("  ", " "))
     return out
 
