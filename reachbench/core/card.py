@@ -278,11 +278,23 @@ def read_card(path: str | Path) -> ModelCard:
     where = f"--card {path}"
     if not path.is_file():
         raise UsageError(f"{where}: no such file")
+    # a run asks for its card when it builds the request, loads the model and writes the
+    # manifest: the file is read once, and again only if it changed in between
+    stat = path.stat()
+    key = (str(path.resolve()), str(path), stat.st_size, stat.st_mtime_ns)
+    if _LAST[0] == key:
+        return _LAST[1]
     try:
         data = tomllib.loads(path.read_text(encoding="utf-8"))
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
         raise UsageError(f"{where}: not valid TOML ({str(exc).splitlines()[0]})") from None
-    return card_from_dict(data, where, base=path.parent, source=path)
+    card = card_from_dict(data, where, base=path.parent, source=path)
+    _LAST[:] = [key, card]
+    return card
+
+
+#: ``[key, card]`` of the last card read (a card is frozen, so sharing it is safe).
+_LAST: list[Any] = [None, None]
 
 
 def _value(v: Any) -> str:

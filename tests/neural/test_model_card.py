@@ -121,6 +121,20 @@ def test_a_card_goes_to_toml_and_back(tmp_path):
     assert dataclasses.replace(again, source=card.source) == card
 
 
+
+def test_a_card_is_read_once_and_again_only_after_an_edit(tmp_path, monkeypatch):
+    """The request, the model's loading and the manifest each ask for the card."""
+    (tmp_path / "w.pth").write_bytes(b"")
+    path = _card(tmp_path)
+    reads = []
+    real = Path.read_text
+    monkeypatch.setattr(Path, "read_text", lambda self, *a, **k: reads.append(self) or real(self, *a, **k))
+    first = read_card(path)
+    assert read_card(path) is first and len(reads) == 1
+    path.write_text(CARD + "\n# edited\n")
+    assert read_card(path) is not first and len(reads) == 2
+
+
 # -- the model a card describes ----------------------------------------------------------------
 def _by_hand(state, x, t, mean, var, scale, goal_r):
     """The card's network in numpy (float64): its channels, SIREN layers and diff form."""
