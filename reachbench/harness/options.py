@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from types import MappingProxyType
@@ -350,7 +351,12 @@ def coerce(option: Option, value: Any, text: bool = True) -> Any:
         if not isinstance(value, bool):
             raise UsageError(f"argument {flag}: {value!r} is a switch; give True or False")
         return value
-    if option.action == "append" or option.parse is None:
+    if option.action == "append":
+        return value
+    if option.parse is None:  # a path (--out, --results, --checkpoint, --dynamics, --card)
+        if not isinstance(value, (str, os.PathLike)):
+            raise UsageError(f"argument {flag}: {value!r} is not a path; give a file or folder "
+                             "name")
         return value
     if not text and option.parse not in (int, float, str):
         return value  # e.g. check_seed names the seed and its range where it is used

@@ -88,3 +88,14 @@ def test_the_api_imports_nothing_of_the_command_line():
             for name in names:
                 assert not (name == "reachbench.cli" or name.startswith("reachbench.cli.")), (
                     f"{path.name} imports {name}")
+
+
+@pytest.mark.parametrize("name, value", [("card", 1), ("dynamics", 3.0), ("checkpoint", [])])
+def test_a_path_option_given_no_path_is_one_line(name, value):
+    """A path option (no parser of its own) refuses a number or a list by name, as the
+    hypothesis property found for ``card=1`` (a TypeError from pathlib before)."""
+    from reachbench.harness.options import OPTIONS, coerce
+
+    option = next(o for o in OPTIONS if o.name == name)
+    with pytest.raises(UsageError, match=re.escape(f"--{name}: {value!r} is not a path")):
+        coerce(option, value)
