@@ -30,20 +30,11 @@ from pathlib import Path
 
 import numpy as np
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from rates import flops_per_state  # noqa: E402
+
 RUN_9D = Path(__file__).resolve().parents[1] / ".." / "shared" / "models" / \
     "deepreach-verification" / "multivehiclecollisionavoidtube"
-
-
-def flops_per_state(layer_shapes) -> int:
-    """Multiply-adds x 2 of a forward pass and its input gradient (the matmuls only).
-
-    ``layer_shapes``: ``(out, in)`` of every linear layer. The forward pass costs
-    ``2 * out * in`` per layer; the input gradient ``2 * out * in`` per hidden layer
-    again (``delta @ W``), the output layer's being a broadcast.
-    """
-    fwd = sum(2 * o * i for o, i in layer_shapes)
-    back = sum(2 * o * i for o, i in layer_shapes[:-1])
-    return int(fwd + back)
 
 
 def load_model(results: Path):
