@@ -11,7 +11,9 @@ From the class:
 * ``state_test_range()`` -> the domain; ``set_mode`` -> avoid/reach;
 * ``equivalent_wrapped_state`` -> the periodic axes, found by probing: an axis is periodic
   when shifting it by the width of its test range wraps back to the same state;
-* ``boundary_fn`` -> the target; ``dsdt`` -> the dynamics;
+* ``boundary_fn`` -> the target; ``dsdt`` -> the dynamics; a reach-avoid class
+  (``loss_type = 'brat_hjivi'``, :mod:`.reach_avoid`) -> a BRAT in reach mode, target
+  ``reach_fn`` and obstacle ``-avoid_fn``;
 * ``optimal_control`` / ``optimal_disturbance`` -> the optimal inputs; the input boxes are
   the hull of the optimal inputs at the unit and random costates over a sample of the
   domain (DeepReach classes declare no input set; bang-bang inputs give the box exactly).
@@ -48,6 +50,7 @@ from reachbench.core.errors import UsageError
 from reachbench.core.systems.base import MODES, AbstractSystem, Box, param
 from reachbench.core.systems.input_bounds import Ball
 
+from .reach_avoid import reach_avoid_probe
 from .user_module import build_dynamics, import_dynamics
 
 #: The factor on the estimated Lax-Friedrichs bounds (the run notes and the description say so).
@@ -97,9 +100,20 @@ class DeepReachSystem(AbstractSystem):
     def disturbance_set(self) -> Box | Ball:
         return self._sets[1]
 
+    @property
+    def has_obstacle(self) -> bool:
+        """A reach-avoid class has one (``-avoid_fn``); the class decides, not the type."""
+        return self._reach_avoid
+
     def target(self, x, xp):
         state, back = _batch(x, xp)
-        return back(self.dyn.boundary_fn(state))
+        return back((self.dyn.reach_fn if self._reach_avoid else self.dyn.boundary_fn)(state))
+
+    def obstacle(self, x, xp):
+        if not self._reach_avoid:
+            raise NotImplementedError(f"{self.class_name} is no reach-avoid class: no obstacle")
+        state, back = _batch(x, xp)
+        return back(-self.dyn.avoid_fn(state))
 
     def dynamics(self, x, u, d, xp):
         state, back = _batch(x, xp)
@@ -264,6 +278,10 @@ def _probe(system) -> dict[str, Any]:
         boxes.append(ball.box if ball else sets[-1])
         played.append(inputs)
     out["_boxes"], out["_sets"] = tuple(boxes), tuple(sets)
+    # before the dsdt/boundary_fn probe: a boundary_fn calling a missing avoid_fn is named so
+    out["_reach_avoid"] = reach_avoid_probe(system, x, _call, where)
+    if out["_reach_avoid"]:
+        out["description"] += "; reach-avoid: target reach_fn, obstacle -avoid_fn"
     f = _call(system, "dsdt", x, played[0][-1], played[1][-1])
     l = _call(system, "boundary_fn", x)
     if tuple(getattr(f, "shape", ())) != (x.shape[0], n) or \

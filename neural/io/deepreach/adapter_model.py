@@ -29,6 +29,7 @@ from ..checkpoint import read_state_dict
 from .adapter import DeepReachSystem, adapted_system
 from .classes import check_types
 from .folder import OPTIONS_FILE, OPTION_TYPES, RunFolder, _checkpoint_file, find_run_folder
+from .reach_avoid import check_min_with
 from .safe_pickle import load_namespace
 
 
@@ -45,6 +46,14 @@ class UserRun(RunFolder):
                 ("state_mean", "state_var", "value_mean", "value_var", "value_normto",
                  "diff_model", "input_dim")}
 
+    def problem(self) -> str:
+        """``brat`` for a reach-avoid class (trained with ``minWith='target'``), else the
+        folder's ``minWith`` problem."""
+        if self.system is None or not self.system.has_obstacle:
+            return super().problem()
+        check_min_with(self.options, self.where)
+        return "brat"
+
     def check_system(self, system) -> None:
         if not isinstance(system, DeepReachSystem) or system.class_name != self.system.class_name:
             raise UsageError(f"{self.where}: with --dynamics the system is the run folder's "
@@ -59,6 +68,9 @@ class UserRun(RunFolder):
                 "periodic_axes": list(s.periodic_axes),
                 "dissipation_bounds": ("the class's own" if not s._estimated else
                                        f"estimated x {s.dissipation_factor:g}"),
+                "problem": ("reach-avoid (BRAT, brat_hjivi): target reach_fn, obstacle "
+                            "-avoid_fn, the control minimises" if s.has_obstacle
+                            else f"{s.mode} ({self.problem().upper()})"),
                 "hamiltonian": "the class's own" if s._own_hamiltonian
                 else "p . dsdt(x, u*, d*) (the class's raises NotImplementedError)",
                 "normalisation": self.normalisation(), "training_options": dict(self.options)}
@@ -98,7 +110,9 @@ def read_user_run(path: str | os.PathLike, dynamics: str, epoch: int | None = No
     tmax = run.time_range()[1]
     system = adapted_system(dynamics, options["dynamics_class"], args,
                             tmax if horizon is None else horizon)
-    return UserRun(root, checkpoint, options, None, system.name, {}, system, str(dynamics))
+    run = UserRun(root, checkpoint, options, None, system.name, {}, system, str(dynamics))
+    run.problem()  # a reach-avoid class's minWith is refused here, before any solve
+    return run
 
 
 @dataclass(frozen=True)
