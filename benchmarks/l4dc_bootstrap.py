@@ -9,6 +9,9 @@ is negligible at N >> the violators) and takes the same order statistic; the vol
 off ``--volume-samples`` uniform states' values of the network (computed here by
 ``deepreach_loop``'s float32 forward pass, which agrees with reachbench's V to ~2e-7).
 
+Several independent run folders (their spread, each one's bootstrap, the eps-volume figure):
+``benchmarks/l4dc_samples.py``.
+
 Usage::
 
     python benchmarks/l4dc_bootstrap.py RUN_FOLDER DEEPREACH_RUN_DIR [--k 10] [--boot 2000]
