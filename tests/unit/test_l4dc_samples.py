@@ -2,9 +2,8 @@
 folders fabricated here (the layout a ``--verification l4dc2024`` run writes: the manifest's
 sample size, ``rollouts/neural-own.npz`` and ``outlier_curves/neural-own.npz``)."""
 
-import importlib.util
+import importlib
 import json
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -14,13 +13,11 @@ ROOT = Path(__file__).resolve().parents[2]
 K = 10
 
 
-def _module():
-    spec = importlib.util.spec_from_file_location("l4dc_samples",
-                                                  ROOT / "benchmarks" / "l4dc_samples.py")
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module  # its dataclass looks its module up while it is built
-    spec.loader.exec_module(module)
-    return module
+@pytest.fixture
+def m(monkeypatch):
+    """The script as a module (benchmarks/ on sys.path for this test only)."""
+    monkeypatch.syspath_prepend(str(ROOT / "benchmarks"))
+    return importlib.import_module("l4dc_samples")
 
 
 def _folder(root: Path, name: str, n: int, values, failed, volume_pct) -> Path:
@@ -52,8 +49,7 @@ def _by_hand(n, values, failed, k):
     return 100.0 * np.sum(values > level) / n
 
 
-def test_per_k_each_sample_mean_spread_and_bootstrap(tmp_path):
-    m = _module()
+def test_per_k_each_sample_mean_spread_and_bootstrap(m, tmp_path):
     rng = np.random.default_rng(0)
     curves = [70.0 + 2 * i + 0.5 * np.arange(K + 3) for i in range(3)]  # 70, 72, 74 at k = 0
     samples = []
@@ -75,10 +71,9 @@ def test_per_k_each_sample_mean_spread_and_bootstrap(tmp_path):
     assert rows[0]["sd"] == pytest.approx(2.0)
 
 
-def test_the_bootstrap_spread_of_the_volume_is_the_multinomial_s(tmp_path):
+def test_the_bootstrap_spread_of_the_volume_is_the_multinomial_s(m, tmp_path):
     """No violators: the level stays 0 and the replicates' volume is the share of N draws
     that land among the marked states, Binomial(N, m / N): SD 100 sqrt(p (1 - p) / N)."""
-    m = _module()
     n, marked = 4000, 3200
     folder = _folder(tmp_path, "clean", n, np.linspace(0.01, 1, marked), np.zeros(marked, bool),
                      np.full(K + 3, 80.0))
@@ -88,8 +83,7 @@ def test_the_bootstrap_spread_of_the_volume_is_the_multinomial_s(tmp_path):
     assert boot.mean(axis=1) == pytest.approx([80.0, 80.0], abs=0.1)
 
 
-def test_the_command_writes_the_table_the_json_and_the_figure(tmp_path, capsys):
-    m = _module()
+def test_the_command_writes_the_table_the_json_and_the_figure(m, tmp_path, capsys):
     rng = np.random.default_rng(3)
     folders = [str(_folder(tmp_path, f"s{i}", *_random_sample(rng), 60 + np.arange(K + 3)))
                for i in (1, 2)]
