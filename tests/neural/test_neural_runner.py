@@ -173,5 +173,5 @@ def test_cache_key_covers_exactly_the_training_modules():
                     "io.deepreach.folder", "io.deepreach.classes", "io.match", "io.source",
                     "io.deepreach.safe_pickle", "boundary_check", "io.deepreach.adapter",
                     "io.deepreach.adapter_model", "io.deepreach.adapter_checks",
-                    "io.deepreach.user_module"}
+                    "io.deepreach.user_module", "io.deepreach.reach_avoid"}
     assert modules - set(TRAINING_MODULES) == weights_free
