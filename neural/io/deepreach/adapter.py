@@ -32,7 +32,7 @@ The class's code runs on its first calls here (the probes), so a class that rais
 fails in one line before any solve. The system's parameters (what every cache key
 holds) include the sha256 of the user's ``dynamics.py``.
 
-About 370 lines: the system and the probes that fill it in (input sets included) are read
+About 385 lines: the system and the probes that fill it in (input sets included) are read
 together.
 """
 
