@@ -47,6 +47,26 @@ def synthetic_checkpoint(path: Path, width: int = 512, seed: int = 0) -> None:
     torch.save(state, path)
 
 
+def reference(grid_n: int, accuracy: str, n_times: int, results: Path):
+    """``(system, vf)``: the cached (or freshly solved) Air3D grid value function.
+
+    Read from (or written to) ``results / "cache"`` exactly as ``reachbench run air3d
+    --solvers grid`` computes it, so a benchmark and a run share the entry.
+    """
+    from gridsolver import SolverSettings
+
+    from reachbench import Grid, make_system
+    from reachbench.harness.runners.grid import cached_solve
+    from reachbench.harness.store import ResultStore
+
+    system = make_system("air3d")
+    grid = Grid.for_system(system, grid_n)
+    times = np.linspace(0.0, system.horizon, n_times)
+    vf, _, _ = cached_solve(ResultStore(results / "cache"), system, grid, times,
+                            SolverSettings.with_accuracy(accuracy), "brt")
+    return system, vf
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--threads", type=int, default=2)
@@ -68,7 +88,6 @@ def main(argv=None) -> int:
     from reachbench.core.systems import make_system
     from reachbench.evaluation.rollouts.sampling import sample_marked
     from reachbench.evaluation.rollouts.simulation import simulate
-    from benchmarks.bench_rollouts import reference
 
     system = make_system("air3d")
     ckpt = args.checkpoint
