@@ -34,6 +34,7 @@ for _path in (HERE, HERE.parent):  # rates.py and the scripts beside it; ``bench
 import rates  # noqa: E402  (needs the path above)
 
 SIZES = ("small", "paper")
+REPEATS = 15  #: timed windows of the sgemm rate (each 8 matmuls, 17 GFLOP)
 _YARDSTICK = pytest.StashKey[dict]()
 
 
@@ -68,9 +69,12 @@ def yardstick(request) -> dict:
     import torch
 
     threads = torch.get_num_threads()
-    one = rates.sgemm_gflops(1)
+    # the best of 15 windows rather than 7: on a shared machine the bound is the window
+    # nobody else ran in, and every case's normalised time divides by it
+    one = rates.sgemm_gflops(1, repeats=REPEATS)
     info = {"threads": threads, "sgemm_gflops_1thread": round(one, 2),
-            "sgemm_gflops": round(rates.sgemm_gflops(threads) if threads > 1 else one, 2),
+            "sgemm_gflops": round(rates.sgemm_gflops(threads, repeats=REPEATS)
+                                  if threads > 1 else one, 2),
             "load_1min": os.getloadavg()[0]}
     request.config.stash[_YARDSTICK] = info
     return info

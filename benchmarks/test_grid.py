@@ -7,7 +7,8 @@ kept out of both timings (a warm-up solve first). small: 21^3, the WENO5 preset;
 per round, because JAX's x64 switch is process-wide; it times its own march
 (:func:`reachbench.harness.runners.hj_worker.solve`) and the benchmark's clock is that time
 (:class:`ReportedClock`). reachbench's case then records ``x_hj_reachability`` (its best
-time over the peer's) and the RMS / max difference of the two solutions.
+time over the peer's), the RMS / max difference of the two solutions and both BRT volumes
+(what ``benchmarks/bench_grid_vs_hj.py`` printed; the suite replaced it).
 """
 
 from __future__ import annotations
@@ -109,7 +110,8 @@ def test_grid_solve_reachbench(benchmark, size, yardstick, dtype, preset, peer_r
     n = SIZE[size][0]
     system = make_system("air3d")
     grid = Grid.for_system(system, n)
-    settings = gs.SolverSettings.with_accuracy(preset, dtype=dtype, threads=yardstick["threads"])
+    settings = gs.SolverSettings.with_accuracy(preset, dtype=dtype,
+                                               threads=yardstick["threads"])
     gs.solve(system, Grid.for_system(system, 9), [0.0, 0.01], settings)  # compile
     vf = benchmark.pedantic(gs.solve, args=(system, grid, [0.0, HORIZON], settings),
                             rounds=ROUNDS[size], iterations=1, warmup_rounds=0)
@@ -123,7 +125,8 @@ def test_grid_solve_reachbench(benchmark, size, yardstick, dtype, preset, peer_r
         return
     diff = final - peer["values"]
     info.update(rms_diff_hj=float(np.sqrt(np.mean(diff ** 2))),
-                max_diff_hj=float(np.abs(diff).max()))
+                max_diff_hj=float(np.abs(diff).max()),
+                brt_pct_hj=float(100 * (peer["values"] <= 0).mean()))
     if peer["min_s"] and benchmark.stats is not None:
         info["hj_reachability_s"] = peer["min_s"]
         info["x_hj_reachability"] = benchmark.stats.stats.min / peer["min_s"]

@@ -1,11 +1,13 @@
 """The sweep engine: a tiny Air3D sweep's cells on a LocalCluster of one-thread workers.
 
 Times :func:`reachbench.sweeps.engine.run` over freshly planned cells (every round a new
-sweep folder, so nothing is skipped as finished) of the ``ci`` profile: grid and neural
-solvers on a small grid, a few training steps, a few rollouts. The shared grid reference
-is solved in the warm-up and read from the cache afterwards, the cluster is started
-once outside the timing: what is timed is the engine (scheduling, transfers) and the
-cells. small: 2 cells on 21^3, 30 training steps, 2 workers; paper: 4 cells on 51^3 and 400 steps.
+sweep folder, so nothing is skipped as finished) of the ``ci`` profile. The shared grid
+reference is solved in the warm-up and read from the cache afterwards, the cluster is
+started once outside the timing: what is timed is the engine (scheduling, transfers, the
+shared reference's lookup) and the cells. small: 2 grid-only cells on 21^3 with 2
+workers, so nearly all of it is the engine and a run's own bookkeeping (scoring, the
+folder, the manifest); paper: 4 grid and neural cells on 51^3 with 400 training steps,
+a few rollouts each.
 ``benchmarks/bench_sweep.py`` stays for what it does apart: it reads a finished sweep
 folder and sets its wall time against the same cells run one after another here.
 """
@@ -18,7 +20,7 @@ import pytest
 
 SPEC = """
 system = "air3d"
-solvers = ["grid", "neural"]
+solvers = {solvers}
 [options]
 profile = "ci"
 grid = {grid}
@@ -31,8 +33,8 @@ rollout_dt = 0.01
 activation = {activations}
 seed = {seeds}
 """
-SIZE = {"small": (21, 30, ["sine", "relu"], [0], 1),
-        "paper": (51, 400, ["sine", "relu"], [0, 1], 1)}  # grid, steps, ..., rounds
+SIZE = {"small": (["grid"], 21, 30, ["sine", "relu"], [0], 2),
+        "paper": (["grid", "neural"], 51, 400, ["sine", "relu"], [0, 1], 1)}  # ..., rounds
 WORKERS = 2
 
 
@@ -51,10 +53,11 @@ def test_sweep_engine(benchmark, size, cluster, tmp_path):
     from reachbench.sweeps import cells, engine
     from reachbench.sweeps.spec import load
 
-    grid, steps, activations, seeds, rounds = SIZE[size]
+    solvers, grid, steps, activations, seeds, rounds = SIZE[size]
     spec_path = tmp_path / "bench.toml"
-    spec_path.write_text(SPEC.format(grid=grid, steps=steps, activations=activations,
-                                     seeds=seeds).replace("'", '"'))
+    text = SPEC.format(solvers=solvers, grid=grid, steps=steps, activations=activations,
+                       seeds=seeds)
+    spec_path.write_text(text.replace("'", '"'))  # Python's list repr -> TOML strings
     spec, command, results = load(spec_path), run_command(), tmp_path / "results"
     folders = (tmp_path / f"sweep-{i}" for i in itertools.count())
 
@@ -66,4 +69,5 @@ def test_sweep_engine(benchmark, size, cluster, tmp_path):
 
     done = benchmark.pedantic(engine.run, setup=setup, rounds=rounds, warmup_rounds=1)
     assert all(r.status == "finished" for r in done), [(r.name, r.status) for r in done]
-    benchmark.extra_info.update(cells=len(done), workers=WORKERS, grid=grid, steps=steps)
+    benchmark.extra_info.update(cells=len(done), workers=WORKERS, solvers=solvers, grid=grid,
+                                steps=steps)

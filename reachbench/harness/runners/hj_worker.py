@@ -8,7 +8,7 @@ inside its functions. :func:`hj_dynamics` is the one adapter from any
 :class:`~reachbench.core.systems.ControlAffineSystem` to hj_reachability's
 ``ControlAndDisturbanceAffineDynamics``: it evaluates the system's own ``drift``,
 ``control_matrix`` and ``disturbance_matrix`` with ``xp = jax.numpy``, so no
-system is written twice (``benchmarks/bench_grid_vs_hj.py`` uses it too).
+system is written twice (``benchmarks/test_grid.py`` uses it too).
 
 The discretisation is hj_reachability's ``SolverSettings.with_accuracy`` preset with
 global Lax-Friedrichs and the run's CFL number; the initial value and the clamps are
