@@ -38,8 +38,9 @@ def table(runs: list[dict]) -> str:
     for data in runs:
         m = data.get("machine_info", {})
         stick = m.get("yardstick") or {}
+        flags = ", ".join(m.get("cpu_flags", []))
         out.append(f"{data.get('datetime', '?')[:16].replace('T', ' ')} UTC, size "
-                   f"`{m.get('size', '?')}`: {m.get('cpu', '?')} ({', '.join(m.get('cpu_flags', []))}),"
+                   f"`{m.get('size', '?')}`: {m.get('cpu', '?')} ({flags}),"
                    f" {m.get('cores', '?')} cores, load {_num(stick.get('load_1min'), 2)} at the "
                    f"start, {_num(m.get('load_1min'), 2)} at the end; torch {m.get('torch', '?')}, "
                    f"numba {m.get('numba', '?')}; sgemm {_num(stick.get('sgemm_gflops_1thread'))} "
