@@ -49,8 +49,8 @@ class SolverSettings:
         Working precision.
     threads : int or None
         numba threads, which also evaluate the generic path's Hamiltonian blocks (a
-        torch system's ops then run on one torch thread each); ``None`` keeps numba's
-        default (all cores).
+        torch system's ops then run on one torch thread each); ``None``: the free
+        cores (:func:`reachbench.core.threads.threads`), not numba's all cores.
     kernel : {"auto", "generic"}
         ``auto``: the fused, generated kernel for control-affine systems (whose
         methods take numpy) and the generic path (the system's own batched

@@ -30,6 +30,7 @@ from reachbench.core.cfl import steps_between
 from reachbench.core.errors import Diverged, UsageError
 from reachbench.core.grid import Grid
 from reachbench.core.systems import AbstractSystem
+from reachbench.core.threads import threads as cpu_threads
 from reachbench.core.value import ValueFunction
 
 from . import kernels
@@ -112,8 +113,8 @@ def solve(
     generic = uses_generic(system, settings)
     n_saved = len(times) if save_times == "all" else 1
     check_memory(grid, settings, n_saved, generic=generic, limit=memory_limit)
-    if settings.threads is not None:
-        numba.set_num_threads(min(settings.threads, numba.config.NUMBA_NUM_THREADS))
+    # None: the free cores, not numba's every core (reachbench.core.threads, issue 27)
+    numba.set_num_threads(min(cpu_threads(settings.threads), numba.config.NUMBA_NUM_THREADS))
 
     with torch_threads(system, generic):
         return _march(system, grid, times, settings, problem, progress, save_times, generic, n_saved)

@@ -11,6 +11,7 @@ from collections.abc import Iterator
 
 import torch
 
+from reachbench.core import threads as thread_policy
 from reachbench.core.errors import UsageError
 
 log = logging.getLogger(__name__)
@@ -35,12 +36,19 @@ def resolve_device(device: str) -> torch.device:
 
 @contextlib.contextmanager
 def torch_threads(threads: int | None) -> Iterator[None]:
-    """Use ``threads`` intra-op threads inside the block (``None``: leave as is)."""
-    if threads is None:
+    """Use ``threads`` intra-op threads inside the block, restored afterwards.
+
+    ``None`` is the run's automatic count, the free cores
+    (:func:`reachbench.core.threads.threads`): torch's own default is every core, which
+    on a busy machine leaves its threads waiting at each op's barrier for a descheduled
+    one (reports/BENCHMARKS.md, "Threads on a busy machine (issue 27)").
+    """
+    want = thread_policy.threads(threads)
+    before = torch.get_num_threads()
+    if want == before:  # the common case inside a run: no call into the thread pool
         yield
         return
-    before = torch.get_num_threads()
-    torch.set_num_threads(int(threads))
+    torch.set_num_threads(want)
     try:
         yield
     finally:

@@ -44,6 +44,10 @@ from pathlib import Path
 from typing import Any
 
 from reachbench.core.errors import UsageError
+from reachbench.core.threads import apply_wait_policy
+
+# Before torch or numba loads libgomp, which reads its wait policy only then (issue 27).
+apply_wait_policy()
 
 __all__ = ["Verification", "verify"]
 

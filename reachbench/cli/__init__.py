@@ -90,6 +90,9 @@ def disk_error(exc: OSError) -> str | None:
 
 def main(argv: list[str] | None = None) -> int:
     """Run ``reachbench ARGV``; the exit code (see the module's docstring)."""
+    from reachbench.core.threads import apply_wait_policy
+
+    apply_wait_policy()  # before torch or numba loads libgomp, which reads it only then
     parser = build_parser()
     args = parser.parse_args(argv)
     _configure_logging(args.verbose, args.quiet)

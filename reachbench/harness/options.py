@@ -29,6 +29,7 @@ from types import MappingProxyType
 from typing import Any
 
 from reachbench.core.errors import UsageError
+from reachbench.core.threads import AUTO_TEXT as AUTO_THREADS
 from reachbench.harness.runners.training_size import DEFAULT_MAX_POINT_STEPS
 
 #: More threads than this is a typo, not a machine (torch and numba refuse far less).
@@ -184,7 +185,7 @@ OPTIONS: tuple[Option, ...] = (
     Option("cfl", "CFL number", G, float, 0.75),
     Option("save", "keep the values at every saved time or only at the horizon", G, str, "all",
            choices=("all", "last")),
-    Option("threads", "CPU threads for numba and torch", G, int, text="all cores",
+    Option("threads", "CPU threads for numba and torch", G, int, text=AUTO_THREADS,
            check=_threads),
     Option("max_steps", "refuse a solve whose CFL rule needs more time steps than this (the "
            "estimate comes with the refusal)", G, int, owner="gridsolver.steps:DEFAULT_MAX_STEPS",

@@ -16,6 +16,7 @@ from dataclasses import dataclass
 
 from reachbench.core.io import write_json
 from reachbench.core.systems import spec_entry
+from reachbench.core.threads import choose as choose_threads
 from reachbench.harness import references
 from reachbench.harness.context import RunContext
 from reachbench.harness.manifest import base_manifest
@@ -62,7 +63,9 @@ def execute(request: RunSpec, stages: tuple[Stage, ...] = ()) -> RunContext:
     validate(request, stages)
     staging = create_staging(request.out)
     ctx = RunContext(request, staging)
+    threads = choose_threads(request.options.get("threads"))  # once per run, for every solver
     try:
+        ctx.note(threads.reason())
         ctx.manifest.update(
             system={"name": request.system.name, "parameters": request.system.parameters(),
                     **spec_entry(request.system)},  # an outside system: how to re-create it
@@ -70,6 +73,7 @@ def execute(request: RunSpec, stages: tuple[Stage, ...] = ()) -> RunContext:
             times=request.times.tolist(),
             solvers=list(request.solvers),
             options=dict(request.options),
+            threads=threads.to_dict(),
             timings={},
         )
         if request.reference_plan is not None:
