@@ -11,12 +11,15 @@ and with the OpenMP wait policy left at libgomp's default or set to PASSIVE
 * ``grid``: a small grid solve (Air3D on ``--grid`` nodes per axis, compilation
   excluded: the solver's own ``wall_time_s``), median of ``--grid-repeats``.
 
-Each variant runs in a fresh subprocess (libgomp reads its environment when torch or
-numba loads it). The variants run twice: on the machine as it is, then with ``--load``
-busy-looping processes of its own (killed at the end). Each number has the 1-minute
-load (``os.getloadavg``) beside it, and each is also given as a ratio to the best
-fixed choice (1 or 2 threads, either policy) of the same phase: the rule to keep is the
-one within 1.2x of it in both phases. Prints a table and JSON (also ``--json``)::
+Each policy runs in fresh subprocesses (libgomp reads its environment when torch or
+numba loads it), ``--rounds`` of them per phase, the thread counts measured in turn
+inside each (torch and numba resize their pools; side by side, they see the same load),
+the order rotated between rounds. Both phases run: the machine as it is, then with
+``--load`` busy-looping processes of its own (killed at the end). Each number is the
+median over the rounds, with the 1-minute load (``os.getloadavg``) beside it, and a
+ratio to the best fixed choice (1 or 2 threads, either policy) of the same phase: the
+rule to keep is the one within 1.2x of it in both phases. Prints a table and JSON (also
+``--json``); about 4 minutes on 2 cores::
 
     python benchmarks/bench_threads.py --load 1 --json results/bench-threads.json
 """
@@ -30,12 +33,16 @@ import os
 import statistics
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
 POLICIES = ("default", "passive")
+#: ``--policies ... spin``: libgomp spinning ~10k rounds before it sleeps, a middle way
+#: to try where PASSIVE's wake-ups cost on an idle machine (not run by default).
+SPIN = {"GOMP_SPINCOUNT": "10000"}
 THREADS = ("1", "2", "auto")
 #: Environment a variant must not inherit: the user's (or the test runner's) thread and wait
 #: settings would make every variant the same.
@@ -51,23 +58,38 @@ def _spin(stop) -> None:
             x += 1
 
 
-def worker(args) -> dict:
-    """One variant, in this (fresh) process: the step and the grid solve on ``args.threads``."""
+def _measure(nv, x, tau, gs, system, grid, settings, args) -> dict:
+    """The step's and the grid solve's times on the threads already set."""
+    nv.gradient(x, tau)  # warm-up: the (resized) thread pool, the allocator
+    wall, cpu = [], []
+    for _ in range(args.repeats):
+        c0, t0 = time.process_time(), time.perf_counter()
+        nv.gradient(x, tau)
+        wall.append(time.perf_counter() - t0)
+        cpu.append(time.process_time() - c0)
+    step_load = os.getloadavg()[0]
+    solves = [gs.solve(system, grid, [0.0, args.grid_horizon], settings,
+                       save_times="last").metadata["wall_time_s"]
+              for _ in range(args.grid_repeats)]
+    return {"step_s": statistics.median(wall), "step_s_best": min(wall),
+            "step_cpu_s": statistics.median(cpu), "step_load": step_load,
+            "grid_s": statistics.median(solves), "grid_load": os.getloadavg()[0]}
+
+
+def worker(args) -> list[dict]:
+    """One policy in this (fresh) process: every thread count of ``--threads-list`` in turn.
+
+    The wait policy must be in the environment before torch and numba load libgomp (the
+    parent set it); the thread count can change in the process (torch and numba resize
+    their pools), so the counts are measured side by side, under the same load.
+    """
     sys.path[:0] = [str(ROOT), str(HERE)]
     from reachbench.core import threads as policy
-
-    if args.threads == "auto":
-        choice = policy.choose(None)
-    else:
-        choice = policy.choose(int(args.threads))
-    n = choice.threads
 
     import numba
     import numpy as np
     import torch
 
-    torch.set_num_threads(n)
-    numba.set_num_threads(min(n, numba.config.NUMBA_NUM_THREADS))
     import gridsolver as gs
     import neural
     from neural.inference import NeuralValue
@@ -81,60 +103,66 @@ def worker(args) -> dict:
     if not ckpt.exists():
         synthetic_checkpoint(ckpt)
     model = neural.load_deepreach(ckpt, system)
-    nv = NeuralValue(model, threads=n, batch_size=args.states, grad_batch=args.states)
     x = np.random.default_rng(0).uniform(system.domain.lo, system.domain.hi,
                                          (args.states, system.state_dim))
     tau = 0.5 * system.horizon
-    nv.gradient(x, tau)  # warm-up: the thread pool, the allocator
-    wall, cpu = [], []
-    for _ in range(args.repeats):
-        c0, t0 = time.process_time(), time.perf_counter()
-        nv.gradient(x, tau)
-        wall.append(time.perf_counter() - t0)
-        cpu.append(time.process_time() - c0)
-    step_load = os.getloadavg()[0]
-
-    settings = gs.SolverSettings.with_accuracy("very_high", threads=n)
     grid = Grid.for_system(system, args.grid)
-    gs.solve(system, Grid.for_system(system, 9), [0.0, 0.01], settings)  # compile / load cache
-    solves = []
-    for _ in range(args.grid_repeats):
-        solves.append(gs.solve(system, grid, [0.0, args.grid_horizon], settings,
-                               save_times="last").metadata["wall_time_s"])
-    return {"threads_asked": args.threads, "threads": n, "policy": args.policy,
-            "omp_wait_policy": os.environ.get("OMP_WAIT_POLICY", "unset"),
-            "choice": choice.to_dict(),
-            "step_s_median": statistics.median(wall), "step_s_best": min(wall),
-            "step_cpu_s_median": statistics.median(cpu), "step_load": step_load,
-            "grid_s_median": statistics.median(solves), "grid_s_best": min(solves),
-            "grid_load": os.getloadavg()[0]}
+    rows = []
+    for asked in args.threads_list:
+        choice = policy.choose(None if asked == "auto" else int(asked))
+        n = choice.threads
+        torch.set_num_threads(n)
+        numba.set_num_threads(min(n, numba.config.NUMBA_NUM_THREADS))
+        settings = gs.SolverSettings.with_accuracy("very_high", threads=n)
+        gs.solve(system, Grid.for_system(system, 9), [0.0, 0.01], settings)  # compile / cache
+        nv = NeuralValue(model, threads=n, batch_size=args.states, grad_batch=args.states)
+        rows.append({"threads_asked": asked, "threads": n, "policy": args.policy,
+                     "omp_wait_policy": os.environ.get("OMP_WAIT_POLICY", "unset"),
+                     "gomp_spincount": os.environ.get("GOMP_SPINCOUNT", "unset"),
+                     "choice": choice.to_dict(),
+                     **_measure(nv, x, tau, gs, system, grid, settings, args)})
+    return rows
 
 
-def run_variant(threads: str, policy: str, args) -> dict:
-    """One variant in a fresh interpreter, with only its own wait policy in the environment."""
+def run_policy(policy: str, order: list[str], args) -> list[dict]:
+    """One policy in a fresh interpreter, with only its own wait policy in the environment."""
     sys.path.insert(0, str(ROOT))
     from reachbench.core.threads import apply_wait_policy
 
     env = {k: v for k, v in os.environ.items() if k not in CLEARED}
     if policy == "passive":
         apply_wait_policy(env)
+    elif policy == "spin":
+        env.update(SPIN)
     env["PYTHONPATH"] = os.pathsep.join([str(ROOT), env.get("PYTHONPATH", "")])
-    cmd = [sys.executable, __file__, "--worker", "--threads", threads, "--policy", policy,
+    cmd = [sys.executable, __file__, "--worker", "--policy", policy, "--threads-list", *order,
            "--states", str(args.states), "--repeats", str(args.repeats), "--grid", str(args.grid),
            "--grid-repeats", str(args.grid_repeats), "--grid-horizon", str(args.grid_horizon),
            "--results", str(args.results)]
     done = subprocess.run(cmd, env=env, capture_output=True, text=True, check=False)
     if done.returncode != 0:
-        raise RuntimeError(f"variant threads={threads} policy={policy} failed:\n{done.stderr}")
+        raise RuntimeError(f"policy {policy} failed:\n{done.stderr}")
     return json.loads(done.stdout.strip().splitlines()[-1])
 
 
-def ratios(rows: list[dict]) -> None:
-    """Each row's times over the best fixed choice's (1 or 2 threads, either policy)."""
-    for key in ("step_s_median", "grid_s_median"):
+def summarise(samples: list[dict]) -> list[dict]:
+    """Median over the rounds of each (policy, threads), and its ratio to the best fixed one."""
+    rows = []
+    for pol in dict.fromkeys(s["policy"] for s in samples):
+        for asked in THREADS:
+            mine = [s for s in samples if s["policy"] == pol and s["threads_asked"] == asked]
+            if not mine:
+                continue
+            rows.append({"policy": pol, "threads_asked": asked,
+                         "threads": sorted({s["threads"] for s in mine}),
+                         **{k: statistics.median(s[k] for s in mine)
+                            for k in ("step_s", "step_cpu_s", "step_load", "grid_s",
+                                      "grid_load")}})
+    for key in ("step_s", "grid_s"):
         best = min(r[key] for r in rows if r["threads_asked"] != "auto")
         for r in rows:
-            r[key.replace("_s_median", "_vs_best_fixed")] = r[key] / best
+            r[key.replace("_s", "_vs_best_fixed")] = r[key] / best
+    return rows
 
 
 def phase(name: str, extra: int, args) -> dict:
@@ -142,31 +170,38 @@ def phase(name: str, extra: int, args) -> dict:
     spinners = [mp.Process(target=_spin, args=(stop,), daemon=True) for _ in range(extra)]
     for p in spinners:
         p.start()
+    samples = []
     try:
         if extra:
             time.sleep(args.settle)  # let the 1-minute load average see the spinners
         load0 = os.getloadavg()[0]
-        rows = [run_variant(t, pol, args) for pol in args.policies for t in args.threads_list]
+        for r in range(args.rounds):
+            # rotate the order: a load that drifts during a round is spread over the variants
+            order = args.threads_list[r % len(args.threads_list):] + \
+                args.threads_list[:r % len(args.threads_list)]
+            pols = args.policies if r % 2 == 0 else args.policies[::-1]
+            for pol in pols:
+                samples += [{**s, "round": r} for s in run_policy(pol, order, args)]
     finally:
         stop.set()
         for p in spinners:
             p.join(5)
             if p.is_alive():
                 p.kill()
-    ratios(rows)
-    return {"phase": name, "extra_busy_processes": extra, "load_at_start": load0, "rows": rows}
+    return {"phase": name, "extra_busy_processes": extra, "load_at_start": load0,
+            "rows": summarise(samples), "samples": samples}
 
 
 def table(phases: list[dict]) -> str:
-    lines = ["| phase | policy | threads | step s (median) | vs best fixed | load | grid s | "
+    lines = ["| phase | policy | threads | step s | vs best fixed | load | grid s | "
              "vs best fixed | load |", "|---|---|---|---|---|---|---|---|---|"]
     for ph in phases:
         for r in ph["rows"]:
-            asked = r["threads_asked"] + (f" (={r['threads']})" if r["threads_asked"] == "auto"
-                                          else "")
-            lines.append(f"| {ph['phase']} | {r['policy']} | {asked} | {r['step_s_median']:.3f} | "
+            asked = r["threads_asked"] + (f" (={'/'.join(map(str, r['threads']))})"
+                                          if r["threads_asked"] == "auto" else "")
+            lines.append(f"| {ph['phase']} | {r['policy']} | {asked} | {r['step_s']:.3f} | "
                          f"{r['step_vs_best_fixed']:.2f} | {r['step_load']:.2f} | "
-                         f"{r['grid_s_median']:.3f} | {r['grid_vs_best_fixed']:.2f} | "
+                         f"{r['grid_s']:.3f} | {r['grid_vs_best_fixed']:.2f} | "
                          f"{r['grid_load']:.2f} |")
     return "\n".join(lines)
 
@@ -176,18 +211,20 @@ def main(argv=None) -> int:
     p.add_argument("--load", type=int, default=1,
                    help="busy-looping processes of the loaded phase (0: the machine as it is only)")
     p.add_argument("--states", type=int, default=4096, help="states per rollout step")
-    p.add_argument("--repeats", type=int, default=5, help="timed steps per variant")
+    p.add_argument("--repeats", type=int, default=3, help="timed steps per variant and round")
+    p.add_argument("--rounds", type=int, default=2, help="fresh processes per policy and phase")
     p.add_argument("--grid", type=int, default=31, help="nodes per axis of the grid solve")
     p.add_argument("--grid-horizon", type=float, default=0.5)
-    p.add_argument("--grid-repeats", type=int, default=3)
-    p.add_argument("--policies", nargs="+", default=list(POLICIES), choices=POLICIES)
+    p.add_argument("--grid-repeats", type=int, default=2)
+    p.add_argument("--policies", nargs="+", default=list(POLICIES), choices=POLICIES + ("spin",))
     p.add_argument("--threads-list", nargs="+", default=list(THREADS), choices=THREADS)
     p.add_argument("--settle", type=float, default=20.0,
                    help="seconds the spinners run before the loaded phase starts")
-    p.add_argument("--results", type=Path, default=Path("results"))
+    p.add_argument("--results", type=Path,
+                   default=Path(tempfile.gettempdir()) / "reachbench-bench-threads",
+                   help="where the synthetic checkpoint is written")
     p.add_argument("--json", type=Path, default=None)
     p.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
-    p.add_argument("--threads", default="1", help=argparse.SUPPRESS)
     p.add_argument("--policy", default="default", help=argparse.SUPPRESS)
     args = p.parse_args(argv)
     if args.worker:
