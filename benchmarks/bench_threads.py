@@ -194,15 +194,17 @@ def phase(name: str, extra: int, args) -> dict:
 
 def table(phases: list[dict]) -> str:
     lines = ["| phase | policy | threads | step s | vs best fixed | load | grid s | "
-             "vs best fixed | load |", "|---|---|---|---|---|---|---|---|---|"]
+             "vs best fixed | load | step CPU s |", "|---|---|---|---|---|---|---|---|---|---|"]
     for ph in phases:
         for r in ph["rows"]:
             asked = r["threads_asked"] + (f" (={'/'.join(map(str, r['threads']))})"
                                           if r["threads_asked"] == "auto" else "")
-            lines.append(f"| {ph['phase']} | {r['policy']} | {asked} | {r['step_s']:.3f} | "
-                         f"{r['step_vs_best_fixed']:.2f} | {r['step_load']:.2f} | "
-                         f"{r['grid_s']:.3f} | {r['grid_vs_best_fixed']:.2f} | "
-                         f"{r['grid_load']:.2f} |")
+            cells = [ph["phase"], r["policy"], asked]
+            for what in ("step", "grid"):
+                cells += [f"{r[what + '_s']:.3f}", f"{r[what + '_vs_best_fixed']:.2f}",
+                          f"{r[what + '_load']:.2f}"]
+            cells.append(f"{r['step_cpu_s']:.3f}")  # spinning shows here, whatever the load
+            lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
 
