@@ -151,7 +151,8 @@ def choose(requested: int | None = None, *, cores: int | None = None,
     Returns
     -------
     ThreadChoice
-        Logged at INFO; a WARNING when more threads are asked than cores are free.
+        Logged at DEBUG (a run notes it); a WARNING when more threads are asked than
+        cores are free.
     """
     global _current, _auto
     cores = affinity() if cores is None else int(cores)
