@@ -13,3 +13,11 @@ import pytest
 def _strict_numpy():
     with np.errstate(all="raise"):
         yield
+
+
+@pytest.fixture(autouse=True)
+def _quiet_machine(monkeypatch):
+    # A run's thread choice and its "busy machine" warning read the load average
+    # (reachbench.core.threads); a test's output must not depend on what else the
+    # machine runs. Tests of that policy fake the load themselves.
+    monkeypatch.setattr(os, "getloadavg", lambda: (0.0, 0.0, 0.0))
