@@ -7,7 +7,9 @@ DeepReach's validation script (:data:`~reachbench.core.systems.collision9d.VALID
 trajectories from a pursuer start inside the pink region and one just outside it, the
 evaders steering with the solver's 9-D controller (solid) and with the pairwise
 controller (dashed, the bound's gradient), the pursuer with the solver's own worst case
-in both; an inset shows the minimum pairwise distance over time against ``beta``.
+in both; an inset shows the minimum pairwise distance over time against ``beta``. The
+solver is asked about the states as the run's rollouts ask it (``--query``: a model
+reachbench did not train ``raw``, the project's own ``recentred``); the caption says which.
 
 The reporting stage calls :func:`run_figures` (see its docstring).
 """
@@ -22,8 +24,8 @@ import numpy as np
 
 from reachbench.core.systems.collision9d import EVADER_1, EVADER_2, PURSUER, VALIDATION_SLICE
 from reachbench.evaluation.rollouts.simulation import DEFAULT_DT, simulate
-from reachbench.evaluation.rollouts.recentring import recentred
-from reachbench.evaluation.studies.three_way import region_mask
+from reachbench.evaluation.rollouts.query import OWN_DEFAULT, query_mode, queried
+from reachbench.evaluation.studies.three_way import QUERY_WORDS, region_mask
 from reachbench.reporting.plotting import _pyplot, save_figure
 
 log = logging.getLogger(__name__)
@@ -59,19 +61,20 @@ def _roll(system, x0, controller, solver, horizon, dt):
 
 
 def choose_starts(system, solver, bound, states, inside, outside, *, horizon: float,
-                  dt: float, candidates: int, seed: int = 0) -> dict[str, dict[str, Any]]:
+                  dt: float, candidates: int, seed: int = 0,
+                  query: str = OWN_DEFAULT) -> dict[str, dict[str, Any]]:
     """Pick the two pursuer starts and roll them out with both evader controllers.
 
     ``inside``: the region state whose 9-D rollout collides (preferring one that the
     pairwise controller also fails from, then the deepest in the solver's BRT);
     ``outside``: a state next to the region (or, without one, next to the solver's BRT),
     marked safe by both, whose 9-D rollout escapes by the smallest margin. Up to
-    ``candidates`` states of each kind are tried.
+    ``candidates`` states of each kind are tried. ``query`` (``raw`` or ``recentred``) is
+    how the rollouts ask the solver about the states, as in the three-way test.
     """
     rng = np.random.default_rng(seed)
     v = np.asarray(solver.value(states, horizon), dtype=float)
-    # as in the three-way test: the solver sees the situation inside its box
-    field = recentred(system, solver)
+    field = queried(system, solver, query)  # as the three-way test and the rollouts ask it
     out: dict[str, dict[str, Any]] = {}
     for kind, mask in (("inside", inside), ("outside", outside)):
         idx = np.flatnonzero(mask)
@@ -155,7 +158,8 @@ def _draw_trajectories(ax, system, start, kind, horizon, dt):
 
 
 def figure3(system, solver, bound, path, *, horizon: float, error_bar: float = 0.0,
-            n: int = 101, candidates: int = 48, dt: float = DEFAULT_DT) -> dict[str, Any]:
+            n: int = 101, candidates: int = 48, dt: float = DEFAULT_DT,
+            query: str = OWN_DEFAULT) -> dict[str, Any]:
     """Draw Fig. 3 into ``path``; returns what it shows (shares of the slice, the starts).
 
     Parameters
@@ -178,6 +182,8 @@ def figure3(system, solver, bound, path, *, horizon: float, error_bar: float = 0
         Starts tried per trajectory panel.
     dt : float
         Euler step of the rollouts.
+    query : str
+        ``raw`` or ``recentred``: how the rollouts ask the solver (:func:`choose_starts`).
     """
     axis, states = slice_states(system, n)
     flat = states.reshape(-1, system.state_dim)
@@ -189,7 +195,7 @@ def figure3(system, solver, bound, path, *, horizon: float, error_bar: float = 0
     # (the evaders barely escape either way)
     near = _dilate(pink if pink.any() else v <= 0, 2) & ~pink & (v > 0) & (b > 0)
     starts = choose_starts(system, solver, bound, flat, pink.ravel(), near.ravel(),
-                           horizon=horizon, dt=dt, candidates=candidates)
+                           horizon=horizon, dt=dt, candidates=candidates, query=query)
     plt = _pyplot()
     fig, axes = plt.subplots(1, 3, figsize=(13.5, 4.6))
     _draw_slice(axes[0], system, axis, union, pink, v, starts)
@@ -203,7 +209,7 @@ def figure3(system, solver, bound, path, *, horizon: float, error_bar: float = 0
     save_figure(fig, path)
     plt.close(fig)
     return {"union_pct": 100.0 * float(union.mean()), "three_way_pct": 100.0 * float(pink.mean()),
-            "error_bar": float(error_bar),
+            "error_bar": float(error_bar), "query": query,
             "starts": {k: {kk: vv for kk, vv in s.items() if not kk.startswith("trajectory")}
                        for k, s in starts.items()}}
 
@@ -230,7 +236,9 @@ def run_figures(folder, system, models, reference, manifest) -> list[dict[str, s
     to append the returned ``[{path, caption}]`` to the figure list. The solver drawn
     is the first model that is not the reference; the error bar is the one the
     three-way evaluation used (``manifest["evaluation"]["three_way"]["error_bar"]``),
-    else 0. What the figure shows goes into ``manifest["evaluation"]["fig3"]``.
+    else 0; the solver is queried as the run's rollouts query it (``manifest["options"]``'s
+    ``--query``, else ``raw`` for a foreign model). What the figure shows goes into
+    ``manifest["evaluation"]["fig3"]``.
     """
     bound = models.get(reference) if reference else None
     if system.name != "collision9d" or getattr(bound, "side", None) != "inner":
@@ -241,8 +249,9 @@ def run_figures(folder, system, models, reference, manifest) -> list[dict[str, s
     evaluation = manifest.setdefault("evaluation", {})
     e = float((evaluation.get("three_way") or {}).get("error_bar", 0.0))
     horizon = float((manifest.get("times") or [system.horizon])[-1])  # the run's T
+    query = query_mode(manifest.get("options") or {}, solvers[0])
     shown = figure3(system, models[solvers[0]], bound, Path(folder) / "figures" / FILE,
-                    horizon=horizon, error_bar=e)
+                    horizon=horizon, error_bar=e, query=query)
     evaluation["fig3"] = shown
     log.info("drew %s (three-way region %.3g %% of the slice)", FILE, shown["three_way_pct"])
     return [{"path": f"figures/{FILE}", "caption": (
@@ -252,6 +261,7 @@ def run_figures(folder, system, models, reference, manifest) -> list[dict[str, s
         f"unsafe beyond the union by more than its error bar ({e:.3g}) pink, {solvers[0]}'s "
         "BRT outlined. Middle/right: a pursuer start inside / just outside the pink region, "
         f"the evaders steering with {solvers[0]}'s 9-D controller (solid) and the pairwise "
-        f"controller (dashed) against {solvers[0]}'s pursuer; insets: the minimum pairwise "
+        f"controller (dashed) against {solvers[0]}'s pursuer, {solvers[0]} queried "
+        f"{QUERY_WORDS.get(query, query)}; insets: the minimum pairwise "
         "distance against beta. A rollout pits two given strategies; it proves nothing "
         "about all strategies.")}]

@@ -80,6 +80,13 @@ def _solvers(frame) -> list[str]:
 
 
 # -- the content ---------------------------------------------------------------------------------
+def _three_way_queries(summary: Mapping[str, Any]) -> str:
+    """``"; queried: net raw"``: how the three-way rollouts asked each solver (``--query``)."""
+    seen = [f"{name} {s['query']}" for name, s in (summary.get("solvers") or {}).items()
+            if isinstance(s, Mapping) and s.get("query")]
+    return f"; queried (--query): {', '.join(seen)}" if seen else ""
+
+
 def _queries(ev: Mapping[str, Any]) -> str:
     """One line: where each solver's rollouts asked it about the state (``--query``), and
     whether the states were given (``--rollout-states``)."""
@@ -153,7 +160,8 @@ def build_report(frame, manifest: Mapping[str, Any], folder: Path) -> Report:
             rep.blocks.append(Paragraph(
                 "Three-way region: states a solver marks unsafe where the inner bound is above "
                 "its error bar, rolled out with the solver's and the bound's controller against "
-                f"the solver's disturbance. Note: {ev['three_way'].get('caveat', '')}."))
+                f"the solver's disturbance{_three_way_queries(ev['three_way'])}. Note: "
+                f"{ev['three_way'].get('caveat', '')}."))
         shown: dict[tuple, str] = {}
         for key in members or [ref]:  # a bound's members carry its error bars
             own = tuple(lookup.get((key, m, t, "")) for m in REFERENCE_ERROR for t in taus)

@@ -3,10 +3,11 @@
 import math
 
 import numpy as np
+import pytest
 
 from reachbench.core.systems import make_system
 from reachbench.core.systems.collision9d import PURSUER, VALIDATION_SLICE
-from reachbench.reporting.collision9d_figures import (figure3, min_pair_distance,
+from reachbench.reporting.collision9d_figures import (choose_starts, figure3, min_pair_distance,
                                                       run_figures, slice_states)
 
 T = 1.0
@@ -73,3 +74,56 @@ def test_without_a_pink_region_the_outside_start_borders_the_solvers_brt(game, b
     assert shown["three_way_pct"] == 0 and "inside" not in shown["starts"]
     outside = shown["starts"]["outside"]
     assert 0 < outside["value"] < 0.5 and not outside["collides_9d"]
+
+
+class _Asked(_Shifted):
+    """A network's stand-in (``extrapolates``) that remembers how its gradient was asked."""
+
+    extrapolates = True
+    outside = "clamp"
+
+    def __init__(self, bound, shift):
+        super().__init__(bound, shift)
+        self.asked = []
+
+    def value(self, x, tau, **kw):
+        return super().value(x, tau)
+
+    def gradient(self, x, tau, **kw):
+        self.asked.append(kw.get("outside"))
+        return super().gradient(x, tau)
+
+
+def test_the_starts_query_the_solver_as_the_run_says(game, bound_value):
+    _, states = slice_states(game, 11)
+    flat = states.reshape(-1, 9)
+    for query, asked in (("raw", "extrapolate"), ("recentred", None)):
+        solver = _Asked(bound_value, 0.15)
+        choose_starts(game, solver, bound_value, flat, np.ones(len(flat), bool),
+                      np.zeros(len(flat), bool), horizon=0.2, dt=0.1, candidates=1,
+                      query=query)
+        assert solver.asked and set(solver.asked) == {asked}, query
+
+
+@pytest.mark.parametrize("options, query", [
+    ({}, "recentred"),
+    ({"checkpoint": "run/model.pth", "checkpoint_format": "deepreach"}, "raw"),
+    ({"checkpoint": "run/model.pth", "checkpoint_format": "deepreach", "query": "recentred"},
+     "recentred"),
+])
+def test_the_run_hook_follows_the_run_s_query_and_says_it(game, bound_value, tmp_path,
+                                                          monkeypatch, options, query):
+    from reachbench.reporting import collision9d_figures
+
+    drawn = {}
+
+    def fake_figure3(system, solver, bound, path, **kw):
+        drawn.update(kw)
+        return {"three_way_pct": 0.0, "query": kw["query"]}
+
+    monkeypatch.setattr(collision9d_figures, "figure3", fake_figure3)
+    models = {"pairwise": bound_value, "neural": _Shifted(bound_value, 0.15)}
+    manifest = {"options": options}
+    (fig,) = run_figures(tmp_path, game, models, "pairwise", manifest)
+    assert drawn["query"] == query and manifest["evaluation"]["fig3"]["query"] == query
+    assert f"neural queried {query}" in fig["caption"]

@@ -169,3 +169,56 @@ def test_the_solver_is_asked_where_its_box_holds_the_vehicles(game, bound_value)
     asked = np.concatenate(solver.asked)
     assert np.abs(asked[:, [0, 1, 3, 4, 6, 7]]).max() <= game.extent  # though x reaches 1.25
     assert not f_own[0] and not u_own[0]  # straight ahead, parallel: no collision
+
+
+class _Foreign(_Recording):
+    """A network's stand-in: it answers beyond its box (``extrapolates``), so raw queries
+    reach it as they are, with ``outside="extrapolate"``."""
+
+    extrapolates = True
+    outside = "clamp"
+
+    def value(self, x, tau, **kw):
+        return super().value(x, tau)
+
+    def gradient(self, x, tau, **kw):
+        return super().gradient(x, tau)
+
+
+def test_raw_queries_ask_the_solver_about_the_state_itself(game, bound_value):
+    """The same side-by-side flight as above, queried raw: the solver is asked about the
+    states beyond the box, as DeepReach's own code asks its network."""
+    solver = _Foreign(lambda x: np.full(x.shape[0], -1.0))
+    side_by_side = np.array([[0.5, 0.0, 0.0, 0.5, 0.6, 0.0, 0.5, -0.6, 0.0]])
+    roll_out_both(game, solver, bound_value, side_by_side, horizon=T, dt=0.01, query="raw")
+    asked = np.concatenate(solver.asked)
+    assert asked[:, 0].max() > game.extent  # the evader flew out, and was asked there
+
+
+@pytest.mark.parametrize("options, query", [
+    ({}, "recentred"),  # the project's own network
+    ({"checkpoint": "run/model.pth", "checkpoint_format": "deepreach"}, "raw"),  # foreign
+    ({"checkpoint": "run/model.pth", "checkpoint_format": "deepreach", "query": "recentred"},
+     "recentred"),
+])
+def test_the_stage_hook_queries_each_solver_as_the_rollouts_do(game, bound_value, tmp_path,
+                                                               options, query):
+    plan = ReferencePlan("pairwise", "bounds", bound="pairwise")
+    solver = _Foreign(lambda x: np.full(x.shape[0], -1.0))
+    ctx = _ctx(game, {"pairwise": bound_value, "neural": solver}, plan, tmp_path)
+    ctx.request.options = options
+    summary = evaluate_three_way(ctx, T, samples=200, max_tests=2, dt=0.05)
+    assert summary["solvers"]["neural"]["query"] == query
+    note = next(n for n in ctx.notes if "three-way region" in n)
+    assert f"neural queried {query}" in note
+    details = [r["details"] for r in ctx.rows if r["metric"] == "three_way_region_pct"]
+    assert f'"query":"{query}"' in details[0].replace(" ", "")
+    assert str(np.load(tmp_path / "three_way" / "neural.npz")["query"]) == query
+
+
+def test_the_report_says_how_the_three_way_rollouts_queried_each_solver():
+    from reachbench.reporting.report import _three_way_queries
+
+    summary = {"solvers": {"neural": {"query": "raw"}, "grid": {"query": "recentred"}}}
+    assert _three_way_queries(summary) == "; queried (--query): neural raw, grid recentred"
+    assert _three_way_queries({"solvers": {}}) == ""

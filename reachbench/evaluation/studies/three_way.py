@@ -15,10 +15,15 @@ tell which; rollouts give evidence:
 * **consistent**: the disturbance forces the bad outcome against both strategies;
   **escaped**: at least one strategy keeps clear, on a verified rollout;
   **unverified**: escapes only on rollouts that left the disturbance field's box while
-  the outcome was open (the pursuer played extrapolated inputs there). A system with a
-  ``recentre(x)`` method (a game invariant under moving all vehicles together) has its
-  solver queried at the moved state (:mod:`reachbench.evaluation.rollouts.recentring`), so only leaving each other's
-  reach, not the box, makes a rollout unverified.
+  the outcome was open (the pursuer played extrapolated inputs there).
+
+The solver is asked about the states as the run's rollouts ask it (``--query``,
+:func:`reachbench.evaluation.rollouts.query.query_mode`): a model reachbench did not train
+(a DeepReach checkpoint) ``raw``, at the state itself, as its authors' code asks it; the
+project's own ``recentred``: a system with a ``recentre(x)`` method (a game invariant under
+moving all vehicles together) has its solver queried at the moved state
+(:mod:`reachbench.evaluation.rollouts.recentring`), so only leaving each other's reach, not
+the box, makes a rollout unverified. The metrics, the note and the manifest say which.
 
 A rollout pits two given strategies against each other and proves nothing about all
 strategies: an escape is evidence (not proof) of a false-unsafe mark -- or of a pursuer
@@ -40,7 +45,7 @@ from typing import Any
 import numpy as np
 
 from reachbench.core.hashing import canonical_json
-from reachbench.evaluation.rollouts.recentring import recentred
+from reachbench.evaluation.rollouts.query import OWN_DEFAULT, query_mode, queried
 from reachbench.evaluation.rollouts.sampling import sample_uniform
 from reachbench.evaluation.rollouts.simulation import DEFAULT_DT, simulate
 from reachbench.evaluation.scoring.sets import share_interval
@@ -51,6 +56,10 @@ log = logging.getLogger(__name__)
 CAVEAT = ("a rollout pits two given strategies against each other and proves nothing about "
           "all strategies: an escape is evidence, not proof, of a false-unsafe mark, and a "
           "consistent state only shows that these two evader strategies fail")
+
+#: How a note or caption says where the solver was asked about the states (``--query``).
+QUERY_WORDS = {"raw": "raw (at the state itself, neither recentred nor clamped)",
+               "recentred": "recentred (where the game allows; then clamped into the box)"}
 
 #: The metrics :func:`add_metrics` writes; units, directions and meanings are in
 #: :data:`reachbench.evaluation.scoring.metrics.METRICS` (the one registry).
@@ -77,6 +86,8 @@ class ThreeWayResult:
         The bad outcome with the solver's own controller, with the bound's.
     unverified_own, unverified_bound : ndarray of bool (m,)
         A good outcome reached only after leaving the disturbance field's box.
+    query : str
+        How the rollouts asked the solver about the states (``raw`` or ``recentred``).
     """
 
     drawn: int
@@ -87,6 +98,7 @@ class ThreeWayResult:
     failed_bound: np.ndarray
     unverified_own: np.ndarray
     unverified_bound: np.ndarray
+    query: str = OWN_DEFAULT
 
     @property
     def tested(self) -> int:
@@ -136,7 +148,8 @@ def region_mask(solver_values, bound_values, error_bar: float) -> np.ndarray:
 
 def three_way_region(system, solver, bound, *, horizon: float, error_bar: float,
                      samples: int = 200_000, max_tests: int = 2_000, seed: int = 0,
-                     dt: float = DEFAULT_DT, progress: bool = False) -> ThreeWayResult:
+                     dt: float = DEFAULT_DT, progress: bool = False,
+                     query: str = OWN_DEFAULT) -> ThreeWayResult:
     """Sample the three-way region of ``solver`` against the inner bound ``bound``; roll out.
 
     Parameters
@@ -162,6 +175,8 @@ def three_way_region(system, solver, bound, *, horizon: float, error_bar: float,
         Euler step of the rollouts.
     progress : bool
         Progress bars of the rollouts.
+    query : str
+        ``raw`` or ``recentred``: how the rollouts ask the solver (see the module docstring).
 
     Returns
     -------
@@ -189,14 +204,17 @@ def three_way_region(system, solver, bound, *, horizon: float, error_bar: float,
     inside = region_mask(v, b, error_bar)
     states = x[np.flatnonzero(inside)[: int(max_tests)]]
     verdicts = roll_out_both(system, solver, bound, states, horizon=horizon, dt=dt,
-                             progress=progress)
+                             progress=progress, query=query)
     return ThreeWayResult(int(finite.sum()), int(inside.sum()), float(error_bar), states,
-                          *verdicts)
+                          *verdicts, query=query)
 
 
 def roll_out_both(system, solver, bound, states, *, horizon: float, dt: float = DEFAULT_DT,
-                  progress: bool = False) -> tuple[np.ndarray, ...]:
+                  progress: bool = False, query: str = OWN_DEFAULT) -> tuple[np.ndarray, ...]:
     """Roll ``states`` out against ``solver``'s disturbance with both control strategies.
+
+    ``query`` (``raw`` or ``recentred``) is how the solver is asked about the states
+    (:func:`reachbench.evaluation.rollouts.query.queried`); the bound keeps its own rule.
 
     Returns
     -------
@@ -208,7 +226,7 @@ def roll_out_both(system, solver, bound, states, *, horizon: float, dt: float = 
     if not states.shape[0]:
         empty = np.zeros(0, dtype=bool)
         return empty, empty.copy(), empty.copy(), empty.copy()
-    solver = recentred(system, solver)
+    solver = queried(system, solver, query)
     runs = [simulate(system, states, controller, solver, horizon=horizon, dt=dt,
                      progress=progress, problem="brt", early_stop=True)
             for controller in (solver, bound)]
@@ -222,7 +240,7 @@ def add_metrics(ctx, name: str, result: ThreeWayResult, horizon: float) -> None:
         lo, hi = share_interval(count, total) if total else (float("nan"),) * 2
         ctx.add_metric(name, metric, share, "%", tau=horizon, details=canonical_json(
             {"count": count, "of": total, "ci95_pct": [100 * lo, 100 * hi],
-             "error_bar": result.error_bar, "caveat": CAVEAT}))
+             "error_bar": result.error_bar, "query": result.query, "caveat": CAVEAT}))
     ctx.add_metric(name, "three_way_tested", result.tested, "count", tau=horizon)
     shares = {k: 100.0 * c / t if t else float("nan") for k, (c, t) in result.shares().items()}
     lo, hi = share_interval(result.region, result.drawn) if result.drawn else (math.nan,) * 2
@@ -235,7 +253,9 @@ def add_metrics(ctx, name: str, result: ThreeWayResult, horizon: float) -> None:
              f"{shares['three_way_escaped_pct']:.3g} % escaped ({name}'s controller "
              f"{shares['three_way_escaped_own_pct']:.3g} %, the bound's "
              f"{shares['three_way_escaped_bound_pct']:.3g} %), "
-             f"{shares['three_way_unverified_pct']:.3g} % unverified. Note: {CAVEAT}")
+             f"{shares['three_way_unverified_pct']:.3g} % unverified; {name} queried "
+             f"{QUERY_WORDS.get(result.query, result.query)}. Note: {CAVEAT}")
+
 
 
 def evaluate_three_way(ctx, horizon: float, *, samples: int = 200_000, max_tests: int = 2_000,
@@ -244,7 +264,8 @@ def evaluate_three_way(ctx, horizon: float, *, samples: int = 200_000, max_tests
 
     For the evaluation stage (:mod:`reachbench.evaluation.stage`) to call after the
     bound's scores: the error bar is the ``reference_error_bar`` metric the bound
-    scoring wrote at ``tau = horizon`` (``0`` when there is none). Writes the metrics,
+    scoring wrote at ``tau = horizon`` (``0`` when there is none); each solver is queried
+    as the run's rollouts query it (``--query``; a foreign model ``raw``). Writes the metrics,
     saves the tested states and verdicts to ``three_way/SOLVER.npz`` and
     returns the summary for the manifest (``None``: the reference is not an inner bound).
     """
@@ -261,12 +282,14 @@ def evaluate_three_way(ctx, horizon: float, *, samples: int = 200_000, max_tests
         if name == plan.name:
             continue
         started = time.perf_counter()
+        query = query_mode(getattr(ctx.request, "options", None) or {}, name)
         res = three_way_region(ctx.system, model, bound, horizon=horizon, error_bar=e,
                                samples=samples, max_tests=max_tests, seed=seed, dt=dt,
-                               progress=ctx.request.progress)
+                               progress=ctx.request.progress, query=query)
         add_metrics(ctx, name, res, horizon)
         _save(ctx, name, res)
         summary["solvers"][name] = {k: list(v) for k, v in res.shares().items()}
+        summary["solvers"][name]["query"] = query
         summary["solvers"][name]["time_s"] = time.perf_counter() - started
     return summary
 
@@ -288,4 +311,4 @@ def _save(ctx, name: str, res: ThreeWayResult) -> None:
         np.savez_compressed(fh, x0=res.states, failed_own=res.failed_own,
                             failed_bound=res.failed_bound, unverified_own=res.unverified_own,
                             unverified_bound=res.unverified_bound, drawn=res.drawn,
-                            region=res.region, error_bar=res.error_bar)
+                            region=res.region, error_bar=res.error_bar, query=res.query)
