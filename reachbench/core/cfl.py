@@ -5,6 +5,10 @@ system's costate-independent dissipation bounds) before the first step, so the s
 count of a solve is known up front. Every grid solver that follows it counts with
 :func:`count_steps`: the numba solver (:mod:`gridsolver`) and the hj_reachability peer
 (:mod:`reachbench.harness.runners.hj`), whose solves then take the same steps.
+
+A system that takes tensors only (``array_module = "torch"``, e.g. a user's DeepReach
+class) has its bounds evaluated on float64 tensors sharing the grid's components; torch
+is imported only then.
 """
 
 from __future__ import annotations
@@ -17,12 +21,25 @@ import numpy as np
 
 def max_cfl_rate(system, grid) -> float:
     """``max_x sum_i alpha_i(x) / dx_i`` with the costate-independent bound."""
-    x = grid.components(sparse=True)
-    alphas = system.dissipation_bounds(x, np)
+    alphas = _bounds(system, grid.components(sparse=True))
     rate = 0.0
     for a, h in zip(alphas, grid.spacings):
         rate = rate + np.asarray(a, dtype=np.float64) / h
     return float(np.max(np.broadcast_to(rate, grid.shape))) if np.ndim(rate) else float(rate)
+
+
+def _bounds(system, x) -> tuple:
+    """``system.dissipation_bounds`` on the components ``x``, in the system's array module;
+    numpy (or numbers) back."""
+    if getattr(system, "array_module", "any") != "torch":
+        return system.dissipation_bounds(x, np)
+    import torch  # only a torch system's count needs it
+
+    with torch.no_grad():
+        alphas = system.dissipation_bounds(
+            tuple(torch.from_numpy(np.array(c, np.float64)) for c in x), torch)
+    return tuple(a.detach().cpu().numpy() if isinstance(a, torch.Tensor) else a
+                 for a in alphas)
 
 
 def steps_between(span: float, dt_max: float) -> int:

@@ -131,6 +131,11 @@ def cmd_sweep(args, command) -> int:
         return _run(args, spec, planned, out, resumed, workers)
 
 
+def _system(planned):
+    """The cells' system as their runs built it (a user's class of --dynamics included)."""
+    return planned[0].request.system if planned else None
+
+
 def _report_only(spec, planned, out: Path) -> int:
     from reachbench.sweeps import engine
     from reachbench.sweeps.cells import recorded_seconds
@@ -139,7 +144,7 @@ def _report_only(spec, planned, out: Path) -> int:
     done = [engine.CellResult(p.cell.name, "skipped" if p.finished else "pending",
                               recorded_seconds(p.request.out) if p.finished else 0.0,
                               out=str(p.request.out)) for p in planned]
-    written = write_outputs(out, spec, done)
+    written = write_outputs(out, spec, done, system=_system(planned))
     print(written["summary"])
     print(f"\n{written['finished']} of {len(done)} cells finished; report: "
           f"{out / 'report.html'}")
@@ -163,7 +168,7 @@ def _run(args, spec, planned, out: Path, resumed: bool, workers) -> int:
         print(f"resuming the sweep in {out}", file=sys.stderr)
     done = engine.run(planned, out, scheduler=args.scheduler, workers=workers,
                       bar=sys.stderr.isatty() and not getattr(args, "quiet", False))
-    written = write_outputs(out, spec, done)
+    written = write_outputs(out, spec, done, system=_system(planned))
     print(written["summary"])
     failed = [r for r in done if r.status == "failed"]
     for r in failed:

@@ -76,8 +76,11 @@ def plot_metrics(rows, spec: SweepSpec, path: Path) -> bool:
 
 
 def plot_slices(spec: SweepSpec, firsts: dict[str, Path], solver: str, reference: str | None,
-                path: Path) -> bool:
+                path: Path, system=None) -> bool:
     """The scored solver's V at tau = T on the plot plane, one panel per group.
+
+    ``system`` is the cells' (default: built from ``spec.system``; a user's DeepReach class
+    of ``--dynamics`` comes only from the cells' runs).
 
     ``firsts`` maps a group label to a finished cell folder of that group. Panels share
     one colour scale. Returns ``False`` (nothing written) when the cells hold no grid
@@ -100,7 +103,7 @@ def plot_slices(spec: SweepSpec, firsts: dict[str, Path], solver: str, reference
     first = next(iter(panels.values()))[0]
     if first.grid.ndim < 2:
         return False
-    system = make_system(spec.system)
+    system = make_system(spec.system) if system is None else system
     fixed = plot_plane(system, first.grid)
     free, axes, states = slice_states(first.grid, fixed)
     tau = first.horizon

@@ -24,11 +24,13 @@ log = logging.getLogger(__name__)
 SUMMARY_HEAD = ["n", "mean", "std", "min", "max", "x best"]
 
 
-def write_outputs(out: Path, spec: SweepSpec, results: Sequence[Any]) -> dict[str, Any]:
+def write_outputs(out: Path, spec: SweepSpec, results: Sequence[Any],
+                  system: Any = None) -> dict[str, Any]:
     """Write the sweep's tables, figures and reports into ``out``; what the command prints.
 
     ``results`` are the engine's :class:`~reachbench.sweeps.engine.CellResult` objects,
-    in the order of ``spec.cells()``.
+    in the order of ``spec.cells()``; ``system`` the cells' system (default: built from
+    ``spec.system``, which a user's class of ``--dynamics`` is not).
     """
     import pandas as pd
 
@@ -54,7 +56,7 @@ def write_outputs(out: Path, spec: SweepSpec, results: Sequence[Any]) -> dict[st
         figures.append(("figures/metrics.png", "each metric per group, one point per cell"))
     scored = [s for s in spec.solvers if s != reference]
     if done and scored and plot_slices(spec, _firsts(spec, done), scored[0], reference,
-                                       out / "figures" / "slices.png"):
+                                       out / "figures" / "slices.png", system):
         figures.append(("figures/slices.png",
                         f"{scored[0]}'s value at tau = T on the plot plane, first cell of each "
                         "group; solid: its BRT boundary, dashed: the reference's"))

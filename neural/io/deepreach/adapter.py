@@ -156,6 +156,15 @@ class DeepReachSystem(AbstractSystem):
         out["arguments"] = [list(a) for a in self.arguments]
         return out
 
+    def spec(self) -> dict[str, Any]:
+        """The fields that re-create this system in another process (:func:`from_spec`)."""
+        return {f: getattr(self, f) for f in SPEC_FIELDS}
+
+    def __reduce__(self):
+        # pickled as its spec, never the user's objects (another process has not imported
+        # their module): unpickling imports dynamics.py again and probes the class
+        return (from_spec, (self.spec(),))
+
     def validate(self) -> None:
         super().validate()
         if not (self.dissipation_factor >= 1.0):
@@ -360,6 +369,28 @@ def adapted_system(dynamics: str, class_name: str, arguments: dict[str, Any],
     if not math.isfinite(horizon):
         raise UsageError(f"--horizon {horizon}: must be finite")
     return system
+
+
+#: The fields :meth:`DeepReachSystem.spec` holds (what a dask worker re-creates it from).
+SPEC_FIELDS = ("dynamics_file", "class_name", "arguments", "source", "dissipation_factor",
+               "horizon")
+
+
+def from_spec(spec: dict[str, Any]) -> DeepReachSystem:
+    """The :class:`DeepReachSystem` of :meth:`~DeepReachSystem.spec` (lists back to tuples).
+
+    The user's ``dynamics.py`` is imported here as in the process that loaded it
+    (:func:`~.user_module.import_dynamics`, the checkout's root importable during the
+    import only) and must have the same source.
+
+    Raises
+    ------
+    UsageError
+        One line: the file is not at that path here, its source differs, or the class fails.
+    """
+    fields = dict(spec)
+    fields["arguments"] = tuple((str(k), _plain(v)) for k, v in fields["arguments"])
+    return DeepReachSystem(**fields)
 
 
 def _plain(value: Any) -> Any:

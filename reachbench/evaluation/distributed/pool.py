@@ -56,7 +56,9 @@ def check_options(options: Mapping[str, Any], system=None) -> None:
     dask must be installed, the two options exclude each other, the worker count lies
     in 1..:data:`~reachbench.harness.cluster.MAX_WORKERS`, a scheduler must answer, local workers cannot be started
     from inside a sweep's worker process, and what the workers rebuild must come by a
-    name: not a model handed over in Python, not a ``system`` instance of no spec.
+    name: not a model handed over in Python, not a ``system`` instance of no spec. A
+    user's DeepReach class (``--dynamics``) is re-created on the workers from its file;
+    a scheduler's workers must each find that file, with the same source.
 
     Raises
     ------
@@ -88,19 +90,39 @@ def check_options(options: Mapping[str, Any], system=None) -> None:
         if not client.scheduler_info().get("workers"):
             raise UsageError(f"--scheduler {scheduler}: the cluster has no workers; start "
                              f"some with `dask worker {scheduler}`")
+        _check_workers_see(client, scheduler, system)
     finally:
         client.close()
 
 
+def _check_workers_see(client, scheduler: str, system) -> None:
+    """An adapted DeepReach class: every worker of the cluster must find its ``dynamics.py``
+    at the same path with the same source (they import it), asked before any rollout."""
+    from reachbench.evaluation.distributed.shipping import file_digest
+    from reachbench.harness.runners.neural import plain_system
+
+    spec = plain_system(system) if system is not None else None
+    if spec is None:
+        return
+    path = spec["dynamics_file"]
+    seen = client.run(file_digest, path)
+    wrong = sorted(w for w, d in seen.items() if d != spec["source"])
+    if wrong:
+        what = "has no" if seen[wrong[0]] is None else "has another"
+        raise UsageError(f"--scheduler {scheduler}: worker {wrong[0]} {what} {path} (the "
+                         f"--dynamics class's file, which workers import); give every worker "
+                         f"the same checkout at that path, or drop --scheduler")
+
+
 def _check_shippable(flag: str, options: Mapping[str, Any], system) -> None:
-    from reachbench.core.systems import system_spec
+    from reachbench.evaluation.distributed.shipping import rebuildable
     from reachbench.harness.runners.foreign_model import is_memory
 
     if is_memory(options.get("checkpoint")):
         raise UsageError(f"{flag}: a model handed over in Python lives in this process only, "
                          "so workers cannot roll it out; drop the option (or save the model "
                          "and give its checkpoint)")
-    if system is not None and system_spec(system) is None:
+    if system is not None and not rebuildable(system):
         raise UsageError(f"{flag}: system {system.name!r} came by no name or spec (an "
                          "instance handed over in Python), so workers cannot re-create it; "
                          "give it as FILE.py:CLASS or MODULE:CLASS, or drop the option")

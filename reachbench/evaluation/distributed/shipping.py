@@ -5,9 +5,13 @@ disturbance's field) into a graph of plain entries -- dicts, lists, strings, num
 numpy arrays -- and :func:`unpack` rebuilds the same objects from it in a worker
 process. No object of the run is pickled, and nothing a user handed over (a file, a
 module) travels: a worker re-creates a system from its name or spec and parameters
-(:func:`reachbench.core.systems.make_system`), a grid value function from its arrays, a
-network from its :class:`neural.network.forms.ModelSpec` and weights, and projections by their
-name from the system they belong to. Shared objects stay shared (the rollouts compare
+(:func:`reachbench.core.systems.make_system`), a user's DeepReach class adapted with
+``--dynamics`` from its file, class name, constructor arguments and source digest (the
+worker imports that ``dynamics.py`` as the lead process did, the checkout's root
+importable during the import only, and refuses another source), a grid value function
+from its arrays, a network from its :class:`neural.network.forms.ModelSpec` (or, read
+through a user's class, its layers) and weights, and projections by their name from the
+system they belong to. Shared objects stay shared (the rollouts compare
 fields by identity: the grid's own controller against the grid reference).
 
 What a worker runs with them is in :mod:`reachbench.evaluation.distributed.worker`.
@@ -26,7 +30,7 @@ import numpy as np
 
 from reachbench.core.errors import UsageError
 
-__all__ = ["kinds", "pack", "unpack"]
+__all__ = ["file_digest", "kinds", "pack", "rebuildable", "unpack"]
 
 #: Bumped when the layout of a node changes; a worker refuses another format.
 FORMAT = 1
@@ -160,8 +164,12 @@ class _Packer:
 
 def _system_node(system) -> dict[str, Any]:
     from reachbench.core.systems import external, system_spec
+    from reachbench.harness.runners.neural import plain_system
 
     spec = system_spec(system)
+    adapted = plain_system(system) if spec is None else None
+    if adapted is not None:  # a user's DeepReach class: re-created from its file and options
+        return {"kind": "adapted", "spec": adapted}
     if spec is None:
         raise UsageError(f"--scheduler/--rollout-workers: system {system.name!r} came by no "
                          "name or spec (an instance handed over in Python), so workers cannot "
@@ -171,6 +179,24 @@ def _system_node(system) -> dict[str, Any]:
     if spec != system.name:  # from outside the package: the workers must run the same code
         node["source"] = _source_digest(external.module_source(type(system)))
     return node
+
+
+def rebuildable(system) -> bool:
+    """Whether workers can re-create ``system``: it came by a name or spec, or it is a
+    user's DeepReach class adapted with ``--dynamics``."""
+    from reachbench.core.systems import system_spec
+    from reachbench.harness.runners.neural import plain_system
+
+    return system_spec(system) is not None or plain_system(system) is not None
+
+
+def file_digest(path: str) -> str | None:
+    """The sha256 of the file at ``path`` in this process (``None``: no such file); what a
+    worker of an existing cluster answers before rollouts of an adapted class are sent."""
+    try:
+        return _source_digest(path)
+    except OSError:
+        return None
 
 
 def _source_digest(path: str | None) -> str | None:
@@ -202,6 +228,10 @@ def _build(node: dict[str, Any], get) -> Any:
     kind = node["kind"]
     if kind == "system":
         return _build_system(node)
+    if kind == "adapted":
+        from reachbench.harness.runners.neural import system_from_plain
+
+        return system_from_plain(node["spec"])
     if kind == "grid":
         from reachbench.core.grid import Grid
         from reachbench.core.value import ValueFunction

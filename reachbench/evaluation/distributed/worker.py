@@ -47,7 +47,7 @@ def _limit_threads(payload: dict[str, Any], threads: int | None) -> None:
         import numba
 
         numba.set_num_threads(min(threads, numba.config.NUMBA_NUM_THREADS))
-    if "neural" in found:
+    if found & {"neural", "adapted"}:  # a user's DeepReach class computes in torch too
         import torch
 
         if torch.get_num_threads() != threads:

@@ -75,7 +75,9 @@ def validate_options(request) -> None:
     system, opts = request.system, request.options
     if not isinstance(system, ControlAffineSystem):
         raise UsageError(f"--solvers {NAME}: {system.name} is not control-affine, and the "
-                         "hj_reachability adapter needs drift, control_matrix and disturbance_matrix")
+                         "hj_reachability adapter needs drift, control_matrix and "
+                         f"disturbance_matrix; drop {NAME} from --solvers (the grid solver "
+                         "takes any system's Hamiltonian)")
     if system.has_state_bounds:
         raise UsageError(f"--solvers {NAME}: {system.name} has input bounds that depend on the "
                          "state, and hj_reachability's input sets are constant boxes; drop "

@@ -556,20 +556,41 @@ def _summary(model, info: dict[str, Any]) -> dict[str, Any]:
 
 
 # -- a network as plain data, for rollouts on other workers (reachbench.evaluation.distributed.shipping) ---
+def plain_system(system) -> dict[str, Any] | None:
+    """A user's DeepReach class adapted with ``--dynamics`` as the plain fields that
+    re-create it (its file, class, constructor arguments, source digest); ``None`` for
+    any other system."""
+    from neural.io.deepreach.adapter import DeepReachSystem
+
+    return system.spec() if isinstance(system, DeepReachSystem) else None
+
+
+def system_from_plain(spec: dict[str, Any]):
+    """The adapted system of :func:`plain_system`: the user's module imported here as in
+    the lead process (same path, same source), the class built and probed again."""
+    from neural.io.deepreach.adapter import from_spec
+
+    return from_spec(spec)
+
+
 def plain_network(nv) -> dict[str, Any] | None:
     """A :class:`neural.NeuralValue` of a reachbench model as its spec, problem and weights
     (numpy arrays), with its query settings; ``None`` for anything else (a model handed
-    over in Python)."""
+    over in Python). A network read through a user's class (``--dynamics``) travels as
+    its layers' weights and :class:`ClassModelSpec` (``class_spec``)."""
     from neural.network.forms import ValueModel
     from neural.inference import NeuralValue
 
-    if type(nv) is not NeuralValue or type(nv.model) is not ValueModel:
+    if type(nv) is not NeuralValue or not (type(nv.model) is ValueModel or
+                                           getattr(nv.model, "is_class_model", False)):
         return None
     model = nv.model
+    net = model.network if getattr(model, "is_class_model", False) else model
     spec = {k: list(v) if isinstance(v, tuple) else v for k, v in model.spec.to_dict().items()}
-    node = {"problem": model.problem, "spec": spec, "dtype": str(nv.dtype).removeprefix("torch."),
-            "state": {k: v.detach().cpu().numpy().copy() for k, v in model.state_dict().items()},
-            "threads": nv.threads, "project": bool(nv.project), "batch_size": int(nv.batch_size)}
+    node = {"problem": model.problem, "dtype": str(nv.dtype).removeprefix("torch."),
+            "state": {k: v.detach().cpu().numpy().copy() for k, v in net.state_dict().items()},
+            "threads": nv.threads, "project": bool(nv.project), "batch_size": int(nv.batch_size),
+            ("class_spec" if net is not model else "spec"): spec}
     if hasattr(nv, "grad_batch"):
         node["grad_batch"] = int(nv.grad_batch)
     return node
@@ -583,9 +604,20 @@ def network_from_plain(node: dict[str, Any], system):
     from neural.network.forms import ModelSpec, ValueModel
     from neural.inference import NeuralValue
 
-    model = ValueModel(system, node["problem"], ModelSpec(**node["spec"]))
-    model = model.to(getattr(torch, node["dtype"]))
-    model.load_state_dict({k: torch.from_numpy(np.array(v)) for k, v in node["state"].items()})
+    state = {k: torch.from_numpy(np.array(v)) for k, v in node["state"].items()}
+    if "class_spec" in node:  # read through the user's class: its layers, then the class
+        from neural.io.deepreach.adapter_model import ClassModelSpec, ClassValueModel
+        from neural.network.model import MLP
+
+        spec = ClassModelSpec(**node["class_spec"])
+        net = MLP(spec.input_dim, spec.width, spec.depth, spec.activation, 30.0)
+        net = net.to(getattr(torch, node["dtype"]))
+        net.load_state_dict(state)
+        model = ClassValueModel(system, node["problem"], net.eval(), spec).eval()
+    else:
+        model = ValueModel(system, node["problem"], ModelSpec(**node["spec"]))
+        model = model.to(getattr(torch, node["dtype"]))
+        model.load_state_dict(state)
     extra = {"grad_batch": node["grad_batch"]} if "grad_batch" in node else {}
     return NeuralValue(model, batch_size=node["batch_size"], threads=node["threads"],
                        project=node["project"], **extra)
