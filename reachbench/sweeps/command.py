@@ -124,6 +124,8 @@ def cmd_sweep(args, command) -> int:
         return 0
     if args.report_only:  # no lock: it reports on a sweep that may still be running
         return _report_only(spec, planned, out)
+    if args.scheduler is not None:  # a user's class: its file must be on every worker
+        engine.check_cluster_files(args.scheduler, planned)
     # before any cell: a folder the sweep cannot write is one line, not every cell failed
     writable(results / "cache", "--results")
     writable(out, "--out")

@@ -60,6 +60,34 @@ def check_workers(workers: int | None, scheduler: str | None) -> int | None:
     return workers
 
 
+def check_cluster_files(scheduler: str, planned: Sequence[PlannedCell]) -> None:
+    """Every worker of ``scheduler`` must find the ``dynamics.py`` of each unfinished cell's
+    user class (``--dynamics``) with the same source: a cell re-creates the class there.
+    Asked once per file, before anything is written; nothing to ask for other systems.
+
+    Raises
+    ------
+    UsageError
+        One line naming the worker, the file and the fix.
+    """
+    from reachbench.evaluation.distributed.pool import check_workers_see
+    from reachbench.harness.runners.neural import plain_system
+
+    adapted = {}
+    for p in planned:
+        spec = None if p.finished else plain_system(p.request.system)
+        if spec is not None:
+            adapted.setdefault((spec["dynamics_file"], spec["source"]), p.request.system)
+    if not adapted:
+        return
+    client = cluster.connect(scheduler)
+    try:
+        for system in adapted.values():
+            check_workers_see(client, scheduler, system)
+    finally:
+        client.close()
+
+
 def _connect(scheduler: str | None, workers: int | None):
     """``(client, cluster or None, local worker count or None)``."""
     from dask.distributed import Client

@@ -174,3 +174,29 @@ def test_hj_refuses_an_adapted_class_in_one_line_naming_the_fix(tmp_path, capsys
     assert code == 2 and len(err.splitlines()) == 1, err
     assert "MyDubins3D is not control-affine" in err and "drop hj from --solvers" in err
     assert not (tmp_path / "o").exists()
+
+
+def test_a_sweep_on_a_scheduler_whose_workers_lack_the_file_is_refused_first(tmp_path, capsys,
+                                                                            adapted,
+                                                                            monkeypatch):
+    pytest.importorskip("distributed")
+    from dask.distributed import LocalCluster
+
+    from reachbench.evaluation.distributed import shipping
+
+    run_dir, checkout, _, _ = adapted
+    spec = tmp_path / "sweep.toml"
+    spec.write_text(
+        'system = "MyDubins3D"\nsolvers = ["neural"]\n[options]\n'
+        f'checkpoint = "{run_dir}"\ndynamics = "{checkout}"\nreference = "none"\n'
+        '[parameters]\nrollout_seed = [0, 1]\n')
+    # worker threads of this process: as if their machine had no checkout at that path
+    monkeypatch.setattr(shipping, "file_digest", lambda path: None)
+    with LocalCluster(n_workers=1, threads_per_worker=1, processes=False,
+                      dashboard_address=":0") as cluster:
+        code = main(["sweep", str(spec), "--scheduler", cluster.scheduler_address, "--out",
+                     str(tmp_path / "sweep"), "--results", str(tmp_path / "res")])
+    err = capsys.readouterr().err.strip()
+    assert code == 2 and len(err.splitlines()) == 1, err
+    assert "has no" in err and "dynamics.py" in err and "same checkout" in err
+    assert not (tmp_path / "sweep").exists()

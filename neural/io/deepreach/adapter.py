@@ -162,7 +162,10 @@ class DeepReachSystem(AbstractSystem):
 
     def __reduce__(self):
         # pickled as its spec, never the user's objects (another process has not imported
-        # their module): unpickling imports dynamics.py again and probes the class
+        # their module): unpickling imports dynamics.py again and probes the class; a
+        # subclass (which from_spec would not rebuild) pickles as dataclasses do
+        if type(self) is not DeepReachSystem:
+            return super().__reduce__()
         return (from_spec, (self.spec(),))
 
     def validate(self) -> None:

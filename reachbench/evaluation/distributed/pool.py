@@ -11,8 +11,8 @@ in full for the figures are rolled out here.
 ``--rollout-workers N`` starts a LocalCluster of ``N`` worker processes (one thread
 each, like ``reachbench sweep --workers``) for the verification; ``--scheduler ADDRESS``
 uses an existing cluster's workers (``dask scheduler``, ``dask worker ADDRESS``), which
-must run the same reachbench version and find an outside system's file at the same
-path. Neither: the rollouts run in this process, as before.
+must run the same reachbench version and find an outside system's file (a user's
+DeepReach ``dynamics.py`` of ``--dynamics``: asked before any solve) at the same path. Neither: the rollouts run in this process, as before.
 
 The connection and the local workers are :mod:`reachbench.harness.cluster`'s, shared
 with ``reachbench sweep``. dask is imported only inside the functions: ``import
@@ -36,7 +36,7 @@ from reachbench.harness import cluster
 
 log = logging.getLogger(__name__)
 
-__all__ = ["RolloutPool", "check_options", "merge", "pool_from_options"]
+__all__ = ["RolloutPool", "check_options", "check_workers_see", "merge", "pool_from_options"]
 
 #: Fewer states than this per block cost more in per-step overhead than they gain.
 MIN_BLOCK = 2048
@@ -90,14 +90,21 @@ def check_options(options: Mapping[str, Any], system=None) -> None:
         if not client.scheduler_info().get("workers"):
             raise UsageError(f"--scheduler {scheduler}: the cluster has no workers; start "
                              f"some with `dask worker {scheduler}`")
-        _check_workers_see(client, scheduler, system)
+        check_workers_see(client, scheduler, system)
     finally:
         client.close()
 
 
-def _check_workers_see(client, scheduler: str, system) -> None:
+def check_workers_see(client, scheduler: str, system) -> None:
     """An adapted DeepReach class: every worker of the cluster must find its ``dynamics.py``
-    at the same path with the same source (they import it), asked before any rollout."""
+    at the same path with the same source (they import it), asked before any rollout
+    (and before a sweep's cells, :func:`reachbench.sweeps.engine.check_cluster_files`).
+
+    Raises
+    ------
+    UsageError
+        Naming the first worker that has no such file or another one, and the fix.
+    """
     from reachbench.evaluation.distributed.shipping import file_digest
     from reachbench.harness.runners.neural import plain_system
 

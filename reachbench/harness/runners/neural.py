@@ -562,7 +562,8 @@ def plain_system(system) -> dict[str, Any] | None:
     any other system."""
     from neural.io.deepreach.adapter import DeepReachSystem
 
-    return system.spec() if isinstance(system, DeepReachSystem) else None
+    # the class itself: a subclass may change what from_spec would not rebuild
+    return system.spec() if type(system) is DeepReachSystem else None
 
 
 def system_from_plain(spec: dict[str, Any]):
