@@ -13,6 +13,7 @@ without it.
 
 from __future__ import annotations
 
+import hashlib
 import importlib.util
 import logging
 import os
@@ -99,3 +100,40 @@ def local_cluster(workers: int, *, processes: bool = True, quiet: int = logging.
     with dask.config.set({"distributed.nanny.pre-spawn-environ": worker_environ()}):
         return LocalCluster(n_workers=workers, threads_per_worker=1, processes=processes,
                             dashboard_address=":0", silence_logs=quiet)
+
+
+def file_digest(path: str) -> str | None:
+    """The sha256 of the file at ``path`` in this process (``None``: no such file); what
+    each worker of a cluster answers for :func:`check_file_on_workers`."""
+    try:
+        with open(path, "rb") as fh:
+            return hashlib.sha256(fh.read()).hexdigest()
+    except OSError:
+        return None
+
+
+def check_file_on_workers(client, flag: str, path: str, digest: str, what: str) -> None:
+    """Every worker of ``client``'s cluster must find ``path`` with the sha256 ``digest``.
+
+    Parameters
+    ----------
+    client : dask.distributed.Client
+        Connected to the cluster.
+    flag : str
+        The option the message starts with (``"--scheduler ADDRESS"``).
+    path, digest : str
+        The file and its sha256 in this process.
+    what : str
+        What the file is, for the message.
+
+    Raises
+    ------
+    UsageError
+        One line naming the first worker that has no such file or another one, and the fix.
+    """
+    seen = client.run(file_digest, path)
+    wrong = sorted(w for w, d in seen.items() if d != digest)
+    if wrong:
+        has = "has no" if seen[wrong[0]] is None else "has another"
+        raise UsageError(f"{flag}: worker {wrong[0]} {has} {path} ({what}); give every worker "
+                         "the same checkout at that path, or drop --scheduler")

@@ -182,7 +182,7 @@ def test_a_sweep_on_a_scheduler_whose_workers_lack_the_file_is_refused_first(tmp
     pytest.importorskip("distributed")
     from dask.distributed import LocalCluster
 
-    from reachbench.evaluation.distributed import shipping
+    from reachbench.harness import cluster as dask_cluster
 
     run_dir, checkout, _, _ = adapted
     spec = tmp_path / "sweep.toml"
@@ -191,7 +191,7 @@ def test_a_sweep_on_a_scheduler_whose_workers_lack_the_file_is_refused_first(tmp
         f'checkpoint = "{run_dir}"\ndynamics = "{checkout}"\nreference = "none"\n'
         '[parameters]\nrollout_seed = [0, 1]\n')
     # worker threads of this process: as if their machine had no checkout at that path
-    monkeypatch.setattr(shipping, "file_digest", lambda path: None)
+    monkeypatch.setattr(dask_cluster, "file_digest", lambda path: None)
     with LocalCluster(n_workers=1, threads_per_worker=1, processes=False,
                       dashboard_address=":0") as cluster:
         code = main(["sweep", str(spec), "--scheduler", cluster.scheduler_address, "--out",

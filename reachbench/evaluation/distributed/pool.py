@@ -98,27 +98,14 @@ def check_options(options: Mapping[str, Any], system=None) -> None:
 def check_workers_see(client, scheduler: str, system) -> None:
     """An adapted DeepReach class: every worker of the cluster must find its ``dynamics.py``
     at the same path with the same source (they import it), asked before any rollout
-    (and before a sweep's cells, :func:`reachbench.sweeps.engine.check_cluster_files`).
-
-    Raises
-    ------
-    UsageError
-        Naming the first worker that has no such file or another one, and the fix.
-    """
-    from reachbench.evaluation.distributed.shipping import file_digest
+    (and before a sweep's cells); :func:`reachbench.harness.cluster.check_file_on_workers`."""
     from reachbench.harness.runners.neural import plain_system
 
     spec = plain_system(system) if system is not None else None
-    if spec is None:
-        return
-    path = spec["dynamics_file"]
-    seen = client.run(file_digest, path)
-    wrong = sorted(w for w, d in seen.items() if d != spec["source"])
-    if wrong:
-        what = "has no" if seen[wrong[0]] is None else "has another"
-        raise UsageError(f"--scheduler {scheduler}: worker {wrong[0]} {what} {path} (the "
-                         f"--dynamics class's file, which workers import); give every worker "
-                         f"the same checkout at that path, or drop --scheduler")
+    if spec is not None:
+        cluster.check_file_on_workers(client, f"--scheduler {scheduler}",
+                                      spec["dynamics_file"], spec["source"],
+                                      "the --dynamics class's file, which workers import")
 
 
 def _check_shippable(flag: str, options: Mapping[str, Any], system) -> None:

@@ -23,14 +23,13 @@ line before any rollout is shipped.
 
 from __future__ import annotations
 
-import hashlib
 from typing import Any
 
 import numpy as np
 
 from reachbench.core.errors import UsageError
 
-__all__ = ["file_digest", "kinds", "pack", "rebuildable", "unpack"]
+__all__ = ["kinds", "pack", "rebuildable", "unpack"]
 
 #: Bumped when the layout of a node changes; a worker refuses another format.
 FORMAT = 1
@@ -190,20 +189,10 @@ def rebuildable(system) -> bool:
     return system_spec(system) is not None or plain_system(system) is not None
 
 
-def file_digest(path: str) -> str | None:
-    """The sha256 of the file at ``path`` in this process (``None``: no such file); what a
-    worker of an existing cluster answers before rollouts of an adapted class are sent."""
-    try:
-        return _source_digest(path)
-    except OSError:
-        return None
-
-
 def _source_digest(path: str | None) -> str | None:
-    if path is None:
-        return None
-    with open(path, "rb") as fh:
-        return hashlib.sha256(fh.read()).hexdigest()
+    from reachbench.harness.cluster import file_digest
+
+    return None if path is None else file_digest(path)
 
 
 def _projections(system) -> list[Any]:

@@ -32,6 +32,7 @@ that these two evader strategies fail.
 
 Avoid problems only (the sense of an inner bound on a BRT). The pipeline's evaluation
 stage calls :func:`evaluate_three_way` after the bound's scores (see its docstring).
+About 310 lines: the region, its verdicts, their metrics and the stage hook read together.
 """
 
 from __future__ import annotations

@@ -11,7 +11,7 @@ restarted. ``--no-cache`` trains in a private folder inside the staging
 directory and leaves the cache alone. ``torch`` and the ``neural`` package are
 imported inside the functions, so ``reachbench --help`` stays light.
 
-Longer than most modules (about 570 lines): it is the one module outside ``neural`` that
+Longer than most modules (about 630 lines): it is the one module outside ``neural`` that
 may import it (``tests/unit/test_layers.py``), so every door of the harness into the
 neural package -- training, checkpoints, a user's DeepReach class (``--dynamics``) --
 lives here.
@@ -587,6 +587,11 @@ def plain_network(nv) -> dict[str, Any] | None:
         return None
     model = nv.model
     net = model.network if getattr(model, "is_class_model", False) else model
+    if net is not model:  # only the layout network_from_plain rebuilds
+        from neural.network.model import MLP
+
+        if type(net) is not MLP:
+            return None
     spec = {k: list(v) if isinstance(v, tuple) else v for k, v in model.spec.to_dict().items()}
     node = {"problem": model.problem, "dtype": str(nv.dtype).removeprefix("torch."),
             "state": {k: v.detach().cpu().numpy().copy() for k, v in net.state_dict().items()},
