@@ -11,8 +11,8 @@ in full for the figures are rolled out here.
 ``--rollout-workers N`` starts a LocalCluster of ``N`` worker processes (one thread
 each, like ``reachbench sweep --workers``) for the verification; ``--scheduler ADDRESS``
 uses an existing cluster's workers (``dask scheduler``, ``dask worker ADDRESS``), which
-must run the same reachbench version and find an outside system's file at the same
-path. Neither: the rollouts run in this process, as before.
+must run the same reachbench version and find an outside system's file (a user's
+DeepReach ``dynamics.py`` of ``--dynamics``: asked before any solve) at the same path. Neither: the rollouts run in this process, as before.
 
 The connection and the local workers are :mod:`reachbench.harness.cluster`'s, shared
 with ``reachbench sweep``. dask is imported only inside the functions: ``import
@@ -36,7 +36,7 @@ from reachbench.harness import cluster
 
 log = logging.getLogger(__name__)
 
-__all__ = ["RolloutPool", "check_options", "merge", "pool_from_options"]
+__all__ = ["RolloutPool", "check_options", "check_workers_see", "merge", "pool_from_options"]
 
 #: Fewer states than this per block cost more in per-step overhead than they gain.
 MIN_BLOCK = 2048
@@ -56,7 +56,9 @@ def check_options(options: Mapping[str, Any], system=None) -> None:
     dask must be installed, the two options exclude each other, the worker count lies
     in 1..:data:`~reachbench.harness.cluster.MAX_WORKERS`, a scheduler must answer, local workers cannot be started
     from inside a sweep's worker process, and what the workers rebuild must come by a
-    name: not a model handed over in Python, not a ``system`` instance of no spec.
+    name: not a model handed over in Python, not a ``system`` instance of no spec. A
+    user's DeepReach class (``--dynamics``) is re-created on the workers from its file;
+    a scheduler's workers must each find that file, with the same source.
 
     Raises
     ------
@@ -88,19 +90,33 @@ def check_options(options: Mapping[str, Any], system=None) -> None:
         if not client.scheduler_info().get("workers"):
             raise UsageError(f"--scheduler {scheduler}: the cluster has no workers; start "
                              f"some with `dask worker {scheduler}`")
+        check_workers_see(client, scheduler, system)
     finally:
         client.close()
 
 
+def check_workers_see(client, scheduler: str, system) -> None:
+    """An adapted DeepReach class: every worker of the cluster must find its ``dynamics.py``
+    at the same path with the same source (they import it), asked before any rollout
+    (and before a sweep's cells); :func:`reachbench.harness.cluster.check_file_on_workers`."""
+    from reachbench.harness.runners.neural import plain_system
+
+    spec = plain_system(system) if system is not None else None
+    if spec is not None:
+        cluster.check_file_on_workers(client, f"--scheduler {scheduler}",
+                                      spec["dynamics_file"], spec["source"],
+                                      "the --dynamics class's file, which workers import")
+
+
 def _check_shippable(flag: str, options: Mapping[str, Any], system) -> None:
-    from reachbench.core.systems import system_spec
+    from reachbench.evaluation.distributed.shipping import rebuildable
     from reachbench.harness.runners.foreign_model import is_memory
 
     if is_memory(options.get("checkpoint")):
         raise UsageError(f"{flag}: a model handed over in Python lives in this process only, "
                          "so workers cannot roll it out; drop the option (or save the model "
                          "and give its checkpoint)")
-    if system is not None and system_spec(system) is None:
+    if system is not None and not rebuildable(system):
         raise UsageError(f"{flag}: system {system.name!r} came by no name or spec (an "
                          "instance handed over in Python), so workers cannot re-create it; "
                          "give it as FILE.py:CLASS or MODULE:CLASS, or drop the option")

@@ -5,9 +5,13 @@ disturbance's field) into a graph of plain entries -- dicts, lists, strings, num
 numpy arrays -- and :func:`unpack` rebuilds the same objects from it in a worker
 process. No object of the run is pickled, and nothing a user handed over (a file, a
 module) travels: a worker re-creates a system from its name or spec and parameters
-(:func:`reachbench.core.systems.make_system`), a grid value function from its arrays, a
-network from its :class:`neural.network.forms.ModelSpec` and weights, and projections by their
-name from the system they belong to. Shared objects stay shared (the rollouts compare
+(:func:`reachbench.core.systems.make_system`), a user's DeepReach class adapted with
+``--dynamics`` from its file, class name, constructor arguments and source digest (the
+worker imports that ``dynamics.py`` as the lead process did, the checkout's root
+importable during the import only, and refuses another source), a grid value function
+from its arrays, a network from its :class:`neural.network.forms.ModelSpec` (or, read
+through a user's class, its layers) and weights, and projections by their name from the
+system they belong to. Shared objects stay shared (the rollouts compare
 fields by identity: the grid's own controller against the grid reference).
 
 What a worker runs with them is in :mod:`reachbench.evaluation.distributed.worker`.
@@ -19,14 +23,13 @@ line before any rollout is shipped.
 
 from __future__ import annotations
 
-import hashlib
 from typing import Any
 
 import numpy as np
 
 from reachbench.core.errors import UsageError
 
-__all__ = ["kinds", "pack", "unpack"]
+__all__ = ["kinds", "pack", "rebuildable", "unpack"]
 
 #: Bumped when the layout of a node changes; a worker refuses another format.
 FORMAT = 1
@@ -160,8 +163,12 @@ class _Packer:
 
 def _system_node(system) -> dict[str, Any]:
     from reachbench.core.systems import external, system_spec
+    from reachbench.harness.runners.neural import plain_system
 
     spec = system_spec(system)
+    adapted = plain_system(system) if spec is None else None
+    if adapted is not None:  # a user's DeepReach class: re-created from its file and options
+        return {"kind": "adapted", "spec": adapted}
     if spec is None:
         raise UsageError(f"--scheduler/--rollout-workers: system {system.name!r} came by no "
                          "name or spec (an instance handed over in Python), so workers cannot "
@@ -173,11 +180,19 @@ def _system_node(system) -> dict[str, Any]:
     return node
 
 
+def rebuildable(system) -> bool:
+    """Whether workers can re-create ``system``: it came by a name or spec, or it is a
+    user's DeepReach class adapted with ``--dynamics``."""
+    from reachbench.core.systems import system_spec
+    from reachbench.harness.runners.neural import plain_system
+
+    return system_spec(system) is not None or plain_system(system) is not None
+
+
 def _source_digest(path: str | None) -> str | None:
-    if path is None:
-        return None
-    with open(path, "rb") as fh:
-        return hashlib.sha256(fh.read()).hexdigest()
+    from reachbench.harness.cluster import file_digest
+
+    return None if path is None else file_digest(path)
 
 
 def _projections(system) -> list[Any]:
@@ -202,6 +217,10 @@ def _build(node: dict[str, Any], get) -> Any:
     kind = node["kind"]
     if kind == "system":
         return _build_system(node)
+    if kind == "adapted":
+        from reachbench.harness.runners.neural import system_from_plain
+
+        return system_from_plain(node["spec"])
     if kind == "grid":
         from reachbench.core.grid import Grid
         from reachbench.core.value import ValueFunction
