@@ -18,6 +18,9 @@ that description and nothing of reachbench's rollouts:
 * marked: ``V(x_0, T) >= 0`` (avoid: safe), ``V <= 0`` (reach);
 * float32 throughout (states, network, gradients), as DeepReach runs.
 
+The peer verifier of the rollout suite (benchmarks/test_verification.py) is
+:func:`time_rollout`: the same loop, timed as the published code runs it.
+
 Classes: ``Dubins3D`` (avoid and reach) and ``MultiVehicleCollision``; neither has a
 disturbance. Usage::
 
@@ -136,11 +139,17 @@ def value(run: DeepReachRun, t: float, x: torch.Tensor) -> torch.Tensor:
         return out + (boundary(run, x) if run.diff_model else VALUE_MEAN)
 
 
-def value_and_dvds(run: DeepReachRun, t: float, x: torch.Tensor):
-    """``V(x, t)`` and ``dV/dx`` by autograd through the model input (``io_to_dv``)."""
+def value_and_dvds(run: DeepReachRun, t: float, x: torch.Tensor, create_graph: bool = False):
+    """``V(x, t)`` and ``dV/dx`` by autograd through the model input (``io_to_dv``).
+
+    ``create_graph=True`` keeps the graph of the gradient, as the published
+    ``diff_operators.jacobian`` does at every step (the same numbers; what it costs is
+    what :func:`time_rollout` measures).
+    """
     inputs = model_input(run, t, x).requires_grad_(True)
     out = network(run, inputs)
-    (grad,) = torch.autograd.grad(out.sum(), inputs)
+    (grad,) = torch.autograd.grad(out.sum(), inputs, create_graph=create_graph)
+    grad = grad.detach()
     scale = VALUE_VAR / VALUE_NORMTO
     dvds = scale * grad[..., 1:] / run.state_var
     value = scale * out.detach()
@@ -176,21 +185,35 @@ def dsdt(run: DeepReachRun, x: torch.Tensor, dvds: torch.Tensor) -> torch.Tensor
     return out
 
 
-def rollout(run: DeepReachRun, x0, dt: float = DT, horizon: float | None = None) -> dict:
+def _loop(run: DeepReachRun, x0, dt: float, horizon: float, create_graph: bool = False):
+    """``(V(x_0, T), min_k l(x_k), x_K)`` of one batch, all ``K = T / dt`` steps, float32."""
+    steps = int(round(horizon / dt))
+    x = wrapped(run, torch.as_tensor(np.asarray(x0, dtype=float), dtype=DTYPE))
+    value0, _ = value_and_dvds(run, horizon, x, create_graph)
+    min_l = boundary(run, x)
+    for k in range(steps):
+        _, dvds = value_and_dvds(run, horizon - k * dt, x, create_graph)
+        x = wrapped(run, x + dt * dsdt(run, x, dvds))
+        min_l = torch.minimum(min_l, boundary(run, x))
+    return value0.detach(), min_l, x
+
+
+def rollout(run: DeepReachRun, x0, dt: float = DT, horizon: float | None = None,
+            batch: int | None = None, create_graph: bool = False) -> dict:
     """DeepReach's loop from every state of ``x0`` (N, n): marked, outcome, min l, V at T.
 
     Every state is simulated (the loop rolls out what it is given; ``marked`` says which
-    the model marks, as the verification code keeps only those).
+    the model marks, as the verification code keeps only those). ``batch`` states are
+    rolled out together (``None``: all at once, as the published code rolls out a whole
+    scenario batch); a state's outcome does not depend on it, nor on ``create_graph``.
     """
     horizon = run.tmax if horizon is None else float(horizon)
     steps = int(round(horizon / dt))
-    x = wrapped(run, torch.as_tensor(np.asarray(x0, dtype=float), dtype=DTYPE))
-    value0, _ = value_and_dvds(run, horizon, x)
-    min_l = boundary(run, x)
-    for k in range(steps):
-        _, dvds = value_and_dvds(run, horizon - k * dt, x)
-        x = wrapped(run, x + dt * dsdt(run, x, dvds))
-        min_l = torch.minimum(min_l, boundary(run, x))
+    x0 = np.asarray(x0, dtype=float)
+    size = len(x0) if batch is None else int(batch)
+    parts = [_loop(run, x0[s:s + size], dt, horizon, create_graph)
+             for s in range(0, len(x0), max(size, 1))]
+    value0, min_l, x = (torch.cat(p) for p in zip(*parts))
     value0, min_l = value0.double().numpy(), min_l.double().numpy()
     if run.set_mode == "avoid":
         marked, bad = value0 >= 0.0, min_l < 0.0
@@ -201,6 +224,60 @@ def rollout(run: DeepReachRun, x0, dt: float = DT, horizon: float | None = None)
     outcome = np.where(marked, words, "not marked")
     return {"value": value0, "marked": marked, "outcome": outcome, "min_l": min_l,
             "steps": steps, "final": x.double().numpy()}
+
+
+def time_rollout(run: DeepReachRun, x0, dt: float = DT, horizon: float | None = None,
+                 batch: int | None = None, threads: int = 1, create_graph: bool = True) -> dict:
+    """Time :func:`rollout` as the peer verifier: process CPU and wall seconds, state-steps.
+
+    The published loop's costs: autograd through the network at every Euler step with the
+    graph kept (``create_graph=True``, its ``diff_operators.jacobian``), every state to the
+    end, the whole batch at once (``batch=None``), float32, ``threads`` torch threads.
+
+    Returns
+    -------
+    dict
+        ``cpu_s``, ``wall_s``, ``state_steps`` (N K), ``steps`` (K) and ``result`` (what
+        :func:`rollout` returns).
+    """
+    import time
+
+    before = torch.get_num_threads()
+    torch.set_num_threads(int(threads))
+    try:
+        c0, t0 = time.process_time(), time.perf_counter()
+        res = rollout(run, x0, dt=dt, horizon=horizon, batch=batch, create_graph=create_graph)
+        cpu, wall = time.process_time() - c0, time.perf_counter() - t0
+    finally:
+        torch.set_num_threads(before)
+    return {"cpu_s": cpu, "wall_s": wall, "state_steps": int(len(res["value"]) * res["steps"]),
+            "steps": res["steps"], "result": res}
+
+
+def synthetic_run_folder(root, width: int = 512, hidden: int = 4, seed: int = 0) -> Path:
+    """A Dubins3D avoid run folder with a sine network of ``hidden`` layers ``width`` wide
+    (``hidden = 4``: three ``width x width`` matmuls, as the published models), for when
+    the published folders are absent: what a rollout step costs does not depend on the
+    weights, and both verifiers read the same folder. SIREN-style initial weights."""
+    import argparse as _argparse
+    import pickle
+
+    root = Path(root)
+    opts = {"dynamics_class": "Dubins3D", "goalR": 0.25, "velocity": 0.6, "omega_max": 1.1,
+            "set_mode": "avoid", "angle_alpha_factor": 1.2, "diff_model": False,
+            "model": "sine", "model_mode": "mlp", "num_hl": hidden - 1, "num_nl": width,
+            "tMin": 0.0, "tMax": 1.0, "minWith": "target", "numpoints": 1000, "seed": seed,
+            "experiment_name": "synthetic"}
+    gen = torch.Generator().manual_seed(seed)
+    sizes, state = [4] + [width] * hidden + [1], {}
+    for i, (n_in, n_out) in enumerate(zip(sizes, sizes[1:])):
+        bound = 1.0 / n_in if i == 0 else math.sqrt(6.0 / n_in) / OMEGA0
+        state[f"net.net.{i}.0.weight"] = (torch.rand(n_out, n_in, generator=gen) * 2 - 1) * bound
+        state[f"net.net.{i}.0.bias"] = (torch.rand(n_out, generator=gen) * 2 - 1) / math.sqrt(n_in)
+    (root / "training" / "checkpoints").mkdir(parents=True, exist_ok=True)
+    (root / "orig_opt.pickle").write_bytes(pickle.dumps(_argparse.Namespace(**opts)))
+    torch.save(state, root / "training" / "checkpoints" / "model_final.pth")
+    return root
 
 
 def main(argv=None) -> int:

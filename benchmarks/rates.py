@@ -32,7 +32,8 @@ def flops_per_state(layer_shapes) -> int:
     return int(fwd + back)
 
 
-def sgemm_gflops(threads: int, rows: int = 4096, width: int = 512, repeats: int = 7) -> float:
+def sgemm_gflops(threads: int, rows: int = 4096, width: int = 512, repeats: int = 7,
+                 clock=time.perf_counter) -> float:
     """The best sustained float32 ``addmm`` rate of ``rows x width @ width x width``, GFLOP/s.
 
     Parameters
@@ -43,11 +44,14 @@ def sgemm_gflops(threads: int, rows: int = 4096, width: int = 512, repeats: int 
         The shape of a rollout step's hidden-layer matmul (a batch of states, 512 wide).
     repeats : int
         Timed repetitions of 8 matmuls each; the best is kept (the bound, not the average).
+    clock : callable
+        The timer: wall time by default; ``time.process_time`` gives GFLOP per CPU second,
+        the bound for a process CPU time taken on a loaded machine.
 
     Returns
     -------
     float
-        GFLOP per second of wall time.
+        GFLOP per second of ``clock``.
     """
     import torch
 
@@ -63,10 +67,10 @@ def sgemm_gflops(threads: int, rows: int = 4096, width: int = 512, repeats: int 
             torch.addmm(b, a, w, out=out)
         best = float("inf")
         for _ in range(repeats):
-            t0 = time.perf_counter()
+            t0 = clock()
             for _ in range(8):
                 torch.addmm(b, a, w, out=out)
-            best = min(best, (time.perf_counter() - t0) / 8)
+            best = min(best, (clock() - t0) / 8)
         return 2.0 * rows * width * width / best / 1e9
     finally:
         torch.set_num_threads(before)

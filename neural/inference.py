@@ -85,6 +85,7 @@ class NeuralValue(AbstractValueModel):
         self.grad_batch = int(grad_batch)
         self._fused = fused.supports(model)
         self._own_derivatives = callable(getattr(model, "derivatives", None))
+        self._plain_grad = fused.plain_input_grad(model)  # as derivatives(): fused first
         param = next(model.parameters())
         self.device, self.dtype = param.device, param.dtype
         dom = self.system.domain
@@ -166,8 +167,23 @@ class NeuralValue(AbstractValueModel):
         return v.reshape(lead), dt.reshape(lead), dx.reshape(*lead, n)
 
     def gradient(self, x, tau, outside: str = "clamp") -> np.ndarray:
-        """``grad_x V`` at states ``x`` (..., n); shape ``(..., n)``."""
-        return self.derivatives(x, tau, outside)[2]
+        """``grad_x V`` at states ``x`` (..., n); shape ``(..., n)``.
+
+        What a rollout step asks for: where the model's head is plain
+        (:func:`~neural.network.fused.plain_input_grad`), the network's input gradient
+        scaled in closed form, bit for bit :meth:`derivatives`' third output without
+        its autograd head; else that output.
+        """
+        if not self._plain_grad:
+            return self.derivatives(x, tau, outside)[2]
+        flat, taus, lead, bad = self._prepare(x, tau, outside)
+        n = self.system.state_dim
+        dx = np.empty((flat.shape[0], n))
+        with torch_threads(self.threads):
+            for s, xb, tb in self._chunks(flat, taus, self.grad_batch):
+                dx[s:s + xb.shape[0]] = fused.input_gradient(self.model, xb, tb).cpu().numpy()
+        dx[bad] = np.nan
+        return dx.reshape(*lead, n)
 
     def _inputs(self, which: str, x, tau) -> np.ndarray:
         x = np.asarray(x, dtype=float)

@@ -177,6 +177,34 @@ def closed_form_derivatives(model: ValueModel, x: torch.Tensor, tau: torch.Tenso
     return v.detach(), dt.detach(), dx.detach()
 
 
+def plain_input_grad(model: ValueModel) -> bool:
+    """Whether :func:`input_gradient` applies: a ``vanilla`` value form (``V = s y + c``)
+    over a :class:`~neural.network.forms.FixedEncoding` of ``(t, x)`` (no extra channels),
+    as the published DeepReach run folders are. Then ``grad_x V`` is the network's input
+    gradient times constants, with no autograd head at all."""
+    from .forms import FixedEncoding
+
+    enc = getattr(model, "encoding", None)
+    return (supports(model) and model.spec.form == "vanilla"
+            and isinstance(enc, FixedEncoding) and enc.channels is None)
+
+
+def input_gradient(model: ValueModel, x: torch.Tensor, tau: torch.Tensor) -> torch.Tensor:
+    """``grad_x V`` (N, n) alone, for a model :func:`plain_input_grad` accepts.
+
+    The same numbers as :func:`closed_form_derivatives`'s third output (a -0 may come out
+    +0, the same sign for a bang-bang control): the
+    autograd head computes ``0 + s * (g0[:, 1:] / scale)`` (the wrap passes its gradient
+    through, the offset has none), the same operations in the same dtype. A rollout step
+    asks for nothing else; the autograd head cost about 6 us of a 61 us state-step on the
+    9-D model (10 %), measured in benchmarks/bench_rollout_step.py --breakdown.
+    """
+    with torch.no_grad():
+        enc = model.encoding
+        _, g0 = value_and_input_grad(model.net, enc(x, tau))
+        return (g0[:, 1:] / enc.scale.to(x.dtype)).mul_(model.spec.value_scale)
+
+
 def loss_and_gradients(model: ValueModel, x: torch.Tensor, tau: torch.Tensor, loss_fn):
     """Evaluate ``loss_fn(v, dvdt, dvdx)`` and store the weight gradients in ``.grad``.
 
