@@ -4,7 +4,7 @@ autograd head bit for bit, and the same rollout verdicts (issue 27); the peer lo
 entry (benchmarks/deepreach_loop.py time_rollout) gives the loop's own outcomes."""
 
 import argparse
-import importlib.util
+import importlib
 import pickle
 import sys
 from pathlib import Path
@@ -111,12 +111,13 @@ def test_rollouts_with_the_closed_form_gradient_keep_every_verdict(tmp_path):
 
 
 def _peer():
-    spec = importlib.util.spec_from_file_location("deepreach_loop",
-                                                  ROOT / "benchmarks" / "deepreach_loop.py")
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module  # its dataclass looks its module up while it is built
-    spec.loader.exec_module(module)
-    return module
+    """benchmarks/deepreach_loop.py (the same module object test_deepreach_loop loads)."""
+    where = str(ROOT / "benchmarks")
+    sys.path.insert(0, where)
+    try:
+        return importlib.import_module("deepreach_loop")
+    finally:
+        sys.path.remove(where)
 
 
 def test_the_peer_timing_gives_the_loops_outcomes_whatever_the_batch(tmp_path):
