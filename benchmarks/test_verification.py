@@ -48,7 +48,7 @@ DT = 0.0025
 
 def _size(request) -> dict:
     """``--size`` (A's conftest option; ``small`` where it is not defined)."""
-    name = getattr(request.config, "getoption")("--size", default="small")
+    name = request.config.getoption("--size", default="small")
     if name not in SIZES:
         raise pytest.UsageError(f"--size {name!r}: choose small or paper")
     return {"name": name, **SIZES[name]}
