@@ -13,7 +13,7 @@ trained network differs. Times, with ``--threads`` torch threads:
   dt = 0.0025 against the grid reference's worst-case pursuer, with early stop.
 
 The speed suites time both for the synthetic network (``benchmarks/test_neural.py``'s
-``test_network_on_grid``, ``benchmarks/test_rollouts.py``'s ``test_rollouts_3x512_round``);
+``test_network_on_grid``, ``benchmarks/test_rollout_speed.py``'s ``test_rollouts_3x512_round``);
 this script stays for a real checkpoint given by path. Run it on an idle machine::
 
     python benchmarks/bench_verify_checkpoint.py --threads 2

@@ -18,7 +18,7 @@ that description and nothing of reachbench's rollouts:
 * marked: ``V(x_0, T) >= 0`` (avoid: safe), ``V <= 0`` (reach);
 * float32 throughout (states, network, gradients), as DeepReach runs.
 
-The peer verifier of the rollout suite (benchmarks/test_verification.py) is
+The peer verifier of the rollout suite (benchmarks/test_peer_verifier.py) is
 :func:`time_rollout`: the same loop, timed as the published code runs it.
 
 Classes: ``Dubins3D`` (avoid and reach) and ``MultiVehicleCollision``; neither has a

@@ -19,7 +19,7 @@ Dubins3D 3 x 512 run folder (the cost does not depend on the weights). ``--size 
 reads the default): 300 states, T = 0.25; ``--size paper``: 5,000 uniform states of the
 9-D model, T = 1, dt 0.0025 (the issue's measurement)::
 
-    OMP_NUM_THREADS=1 pytest benchmarks/test_verification.py --benchmark-enable -p no:cacheprovider
+    OMP_NUM_THREADS=1 pytest benchmarks/test_peer_verifier.py --benchmark-enable -p no:cacheprovider
 
 Every ratio, the load and the machine go into the benchmark's ``extra_info``.
 """
