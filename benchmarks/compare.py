@@ -18,8 +18,8 @@ rounds measure the neighbours.
 
 A case in only one of the files is listed, not failed (a new case has no baseline yet; a
 case the run skipped, e.g. hj_reachability when it is not installed, has no time).
-Files of different sizes (``--size``) or threads are refused (exit 2): their numbers do
-not compare.
+Files of different sizes (``--size``), or a case run at other threads than its baseline,
+are refused (exit 2): their numbers do not compare.
 """
 
 from __future__ import annotations
@@ -58,19 +58,35 @@ def normalised(bench: dict) -> float:
 
 
 def load(path: str | Path) -> tuple[dict, dict[str, float]]:
-    """``(settings, cases)``: the run's size and threads, and each case's normalised time."""
+    """``(settings, cases)``: the run's size and each case's threads, and each case's
+    normalised time. One file holds one size; its cases may run at different threads (the
+    rollout step is timed at 1 and at 2)."""
     data = json.loads(Path(path).read_text())
-    cases, settings = {}, set()
+    cases, sizes, threads = {}, set(), {}
     for bench in data.get("benchmarks", []):
         if bench.get("stats") is None:  # run with timing off: nothing to compare
             continue
         info = bench.get("extra_info", {})
-        settings.add((info.get("size"), info.get("threads")))
-        cases[bench.get("fullname", bench["name"])] = normalised(bench)
-    if len(settings) > 1:
-        raise ValueError(f"{path}: cases of several sizes/threads {sorted(settings, key=str)}")
-    size, threads = settings.pop() if settings else (None, None)
-    return {"size": size, "threads": threads}, cases
+        name = bench.get("fullname", bench["name"])
+        sizes.add(info.get("size"))
+        threads[name] = info.get("threads")
+        cases[name] = normalised(bench)
+    if len(sizes) > 1:
+        raise ValueError(f"{path}: cases of several sizes {sorted(sizes, key=str)}")
+    return {"size": sizes.pop() if sizes else None, "threads": threads}, cases
+
+
+def check_settings(base: dict, run: dict) -> None:
+    """Refuse (``ValueError``) a run of another size, or a case at other threads: their
+    numbers do not compare."""
+    if base["size"] != run["size"]:
+        raise ValueError(f"baseline size {base['size']!r} and run size {run['size']!r} differ: "
+                         f"run the suite with the baseline's --size")
+    for name in sorted(set(base["threads"]) & set(run["threads"])):
+        if base["threads"][name] != run["threads"][name]:
+            raise ValueError(f"{name}: baseline at {base['threads'][name]} threads and run at "
+                             f"{run['threads'][name]} differ: run the suite with the "
+                             f"baseline's OMP_NUM_THREADS")
 
 
 def compare(baseline: dict[str, float], current: dict[str, float],
@@ -110,9 +126,7 @@ def main(argv=None) -> int:
     try:
         base_settings, base = load(args.baseline)
         run_settings, run = load(args.run)
-        if base_settings != run_settings:
-            raise ValueError(f"baseline {base_settings} and run {run_settings} differ: run the "
-                             f"suite with the baseline's --size and OMP_NUM_THREADS")
+        check_settings(base_settings, run_settings)
         rows = compare(base, run, args.tolerance)
     except (OSError, ValueError, KeyError) as exc:
         print(f"compare: {exc}", file=sys.stderr)

@@ -8,8 +8,8 @@ is replaced (the markers stay); everything else in the report is left byte for b
 report without both markers, in that order, exactly once, is refused (exit 2, nothing
 written). Each run gives one line naming its machine (CPU, flags, load, versions) and one
 row per case: best and median seconds, rounds, threads, the sgemm rate of the session,
-the case's ``x_sgemm_bound`` (network cases) and ``x_hj_reachability`` (the grid solve,
-when the peer ran).
+the case's ``x_sgemm_bound`` (network cases), ``x_hj_reachability`` (the grid solve,
+when the peer ran) and ``x_peer`` (the peer verifier's time over ours, same states).
 """
 
 from __future__ import annotations
@@ -47,8 +47,8 @@ def table(runs: list[dict]) -> str:
                    f"GFLOP/s on 1 thread.")
         out.append("")
         out.append("| case | best s | median s | rounds | threads | sgemm GFLOP/s "
-                   "| × sgemm bound | × hj_reachability |")
-        out.append("|---|---:|---:|---:|---:|---:|---:|---:|")
+                   "| × sgemm bound | × hj_reachability | × peer verifier |")
+        out.append("|---|---:|---:|---:|---:|---:|---:|---:|---:|")
         for b in data.get("benchmarks", []):
             s, info = b.get("stats"), b.get("extra_info", {})
             if s is None:
@@ -56,7 +56,8 @@ def table(runs: list[dict]) -> str:
             out.append(f"| `{b['name']}` | {_num(s['min'])} | {_num(s['median'])} | "
                        f"{s['rounds']} | {info.get('threads', '–')} | "
                        f"{_num(info.get('sgemm_gflops'))} | {_num(info.get('x_sgemm_bound'))} | "
-                       f"{_num(info.get('x_hj_reachability'))} |")
+                       f"{_num(info.get('x_hj_reachability'))} | "
+                       f"{_num(info.get('x_peer'))} |")
         out.append("")
     return "\n".join(out).rstrip("\n")
 

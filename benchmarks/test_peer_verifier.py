@@ -55,9 +55,11 @@ def _size(request) -> dict:
 
 
 @pytest.fixture(scope="module")
-def run_folder(tmp_path_factory) -> Path:
-    """The published 9-D run folder, else a synthetic 3 x 512 Dubins3D one."""
-    if RUN_9D.is_dir():
+def run_folder(request, tmp_path_factory) -> Path:
+    """At the paper size the published 9-D run folder (when it is there), else a synthetic
+    3 x 512 Dubins3D one: always at the small size, so that CI's compare against the committed
+    baseline holds the same model whether or not ``../shared`` exists."""
+    if _size(request)["name"] == "paper" and RUN_9D.is_dir():
         return RUN_9D
     return deepreach_loop.synthetic_run_folder(tmp_path_factory.mktemp("run") / "dubins3d")
 
@@ -105,7 +107,8 @@ def test_rollout_step(benchmark, request, loaded, threads):
     before = torch.get_num_threads()
     torch.set_num_threads(threads)
     try:
-        bound_wall = 1e6 * flops / (sgemm_gflops(threads) * 1e9)
+        rate = sgemm_gflops(threads)
+        bound_wall = 1e6 * flops / (rate * 1e9)
         bound_cpu = 1e6 * flops / (_cpu_sgemm(threads) * 1e9)
         wall, cpu = _best(lambda: nv.gradient(x, tau), 3)
         benchmark.pedantic(nv.gradient, args=(x, tau), rounds=3, iterations=1, warmup_rounds=1)
@@ -119,6 +122,8 @@ def test_rollout_step(benchmark, request, loaded, threads):
         "sgemm_bound_us_wall": bound_wall, "sgemm_bound_us_cpu": bound_cpu,
         "ratio_to_sgemm_wall": step_wall / bound_wall,
         "ratio_to_sgemm_cpu": step_cpu / bound_cpu, "goal_ratio": 1.2,
+        # the columns every suite shares (tables.py, compare.py): this case's own threads
+        "sgemm_gflops": rate, "x_sgemm_bound": step_wall / bound_wall,
         "machine": machine_info()})
     assert np.isfinite(step_wall) and step_wall > 0
 
@@ -167,6 +172,7 @@ def test_verification_against_the_peer(benchmark, request, run_folder, loaded):
         "peer_step_ratio_to_sgemm": peer_step / bound_cpu,
         "ratio_per_step": peer_step / ours_step, "ratio_per_verification": peer["cpu_s"] / cpu,
         "goal_ratio_per_verification": 4.0,
+        "x_sgemm_bound": ours_step / bound_cpu, "x_peer": peer["cpu_s"] / cpu,
         "failures_ours": int(res.failed.sum()), "failures_peer": int(peer_bad.sum()),
         "verdict_disagreements": int((res.failed != peer_bad).sum()),
         "machine": machine_info()})

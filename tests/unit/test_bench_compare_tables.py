@@ -73,6 +73,15 @@ def test_runs_of_other_sizes_or_threads_are_refused(tmp_path, capsys):
     assert "differ" in capsys.readouterr().err
 
 
+def test_a_file_may_hold_cases_at_several_threads(tmp_path):
+    data = _run({"one": 1.0})
+    data["benchmarks"] += _run({"two": 0.6}, threads=2)["benchmarks"]
+    path = _write(tmp_path, "mixed.json", data)
+    settings, cases = compare.load(path)
+    assert settings["threads"] == {"benchmarks/test_x.py::one": 1, "benchmarks/test_x.py::two": 2}
+    assert compare.main([str(path), str(path)]) == 0
+
+
 def test_the_table_replaces_only_the_text_between_its_markers(tmp_path):
     begin, end = tables.markers()
     report = tmp_path / "BENCHMARKS.md"
@@ -85,7 +94,7 @@ def test_the_table_replaces_only_the_text_between_its_markers(tmp_path):
     assert "old table" not in text
     row = next(line for line in text.splitlines() if line.startswith("| `test_grid`"))
     assert [c.strip() for c in row.strip("|").split("|")] == [
-        "`test_grid`", "2.5", "2.75", "3", "1", "40", "1.25", "–"]
+        "`test_grid`", "2.5", "2.75", "3", "1", "40", "1.25", "–", "–"]
     assert "Test CPU (avx2, fma)" in text
     assert tables.main([str(run), "--report", str(report)]) == 0  # rerun: same text
     assert report.read_text(encoding="utf-8") == text
