@@ -2,8 +2,10 @@
 
 On a loaded machine two torch threads ran a rollout step 4-5x slower than one (issue
 27). This measures, for ``--threads`` 1, 2 and ``auto`` (:func:`reachbench.core.threads.choose`)
-and with the OpenMP wait policy left at libgomp's default or set to PASSIVE
-(:func:`reachbench.core.threads.apply_wait_policy`):
+and with the OpenMP wait policy left at libgomp's default, set to PASSIVE, or decided by
+reachbench's rule (``auto``: :func:`reachbench.core.threads.apply_wait_policy`, PASSIVE only
+where another job holds a core as the phase starts; the row ``auto``/``auto`` is what a run
+without ``--threads`` gets):
 
 * ``step``: one rollout step of a 3 x 512 network, ``NeuralValue.gradient`` on
   ``--states`` states (a synthetic Air3D 3 x 512 DeepReach checkpoint; the cost does not
@@ -39,7 +41,9 @@ from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
-POLICIES = ("default", "passive")
+#: ``auto`` is reachbench's rule (:func:`reachbench.core.threads.apply_wait_policy`: PASSIVE
+#: only where another job holds a core when the run starts), ``passive`` always PASSIVE.
+POLICIES = ("default", "passive", "auto")
 #: ``--policies ... spin``: libgomp spinning ~10k rounds before it sleeps, a middle way
 #: to try where PASSIVE's wake-ups cost on an idle machine (not run by default).
 SPIN = {"GOMP_SPINCOUNT": "10000"}
@@ -127,11 +131,13 @@ def worker(args) -> list[dict]:
 def run_policy(policy: str, order: list[str], args) -> list[dict]:
     """One policy in a fresh interpreter, with only its own wait policy in the environment."""
     sys.path.insert(0, str(ROOT))
-    from reachbench.core.threads import apply_wait_policy
+    from reachbench.core.threads import WAIT_POLICY, apply_wait_policy
 
     env = {k: v for k, v in os.environ.items() if k not in CLEARED}
     if policy == "passive":
-        apply_wait_policy(env)
+        env.update(WAIT_POLICY)
+    elif policy == "auto":
+        apply_wait_policy(env)  # decided now, under this phase's load
     elif policy == "spin":
         env.update(SPIN)
     env["PYTHONPATH"] = os.pathsep.join([str(ROOT), env.get("PYTHONPATH", "")])

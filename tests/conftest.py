@@ -17,7 +17,10 @@ def _strict_numpy():
 
 @pytest.fixture(autouse=True)
 def _quiet_machine(monkeypatch):
-    # A run's thread choice and its "busy machine" warning read the load average
+    # A run's thread choice, wait policy and "busy machine" warning read the busy cores
     # (reachbench.core.threads); a test's output must not depend on what else the
     # machine runs. Tests of that policy fake the load themselves.
+    from reachbench.core import threads
+
     monkeypatch.setattr(os, "getloadavg", lambda: (0.0, 0.0, 0.0))
+    monkeypatch.setattr(threads, "busy_cores", lambda window=0.25: 0.0)

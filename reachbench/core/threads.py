@@ -5,14 +5,19 @@ OpenMP barrier at the end of every matmul waits for the thread the kernel has
 descheduled, while the waiting thread spins on the core that thread needs
 (reports/BENCHMARKS.md, "Threads on a busy machine (issue 27)"). Two levers, both here:
 
-* :func:`apply_wait_policy` -- idle OpenMP threads sleep instead of spinning. torch's CPU
+* :func:`apply_wait_policy` -- on a busy machine, idle OpenMP threads sleep instead of
+  spinning (on an idle one spinning is faster: the 2-thread grid solve took 1.32x as long
+  with PASSIVE there, BENCHMARKS.md). torch's CPU
   wheel (its bundled ``libgomp``) and numba's ``omp`` threading layer (the system
   ``libgomp``) are GNU OpenMP, which reads ``OMP_WAIT_POLICY`` (and ``GOMP_SPINCOUNT``)
   once, when it loads: so this runs before torch or numba is imported, in the command
   line's :func:`~reachbench.cli.main` and in :mod:`reachbench.api`. ``KMP_BLOCKTIME`` is
   the Intel/LLVM ``libomp``'s counterpart, for a torch built against it.
 * :func:`choose` -- without ``--threads``, a run uses the free cores: the CPUs this
-  process may run on (its affinity) minus the 1-minute load average, at least one,
+  process may run on (its affinity) minus those other work keeps busy now
+  (:func:`busy_cores`: ``/proc/stat`` sampled over a quarter second; not the 1-minute load
+  average, which lags a minute and counts this process's own earlier commands: on an idle
+  2-core machine it read 1.1-1.2 right after a command and halved the threads), at least one,
   decided once at the start of a run and recorded in its manifest. An explicit count
   (``--threads N``, else ``OMP_NUM_THREADS``, which torch's own default honours too) is
   used as given, with a warning when it exceeds the free cores.
@@ -25,6 +30,7 @@ from __future__ import annotations
 import logging
 import os
 import sys
+import time
 from collections.abc import MutableMapping
 from dataclasses import asdict, dataclass
 
@@ -35,8 +41,8 @@ WAIT_POLICY = {"OMP_WAIT_POLICY": "PASSIVE", "KMP_BLOCKTIME": "0"}
 #: Any of these in the environment is the user's own wait policy.
 WAIT_VARIABLES = ("OMP_WAIT_POLICY", "GOMP_SPINCOUNT", "KMP_BLOCKTIME")
 #: What ``--help`` says the default of ``--threads`` is.
-AUTO_TEXT = ("auto: $OMP_NUM_THREADS, else the free cores (CPU affinity minus the 1-minute load, "
-             "at least 1)")
+AUTO_TEXT = ("auto: $OMP_NUM_THREADS, else the free cores (CPU affinity minus the cores other "
+             "work keeps busy now, at least 1)")
 
 _current: ThreadChoice | None = None
 _auto: int | None = None  # the free cores as the run's start found them
@@ -44,7 +50,8 @@ _late = False  # the policy was set after torch or numba had loaded: not in forc
 
 
 def apply_wait_policy(environ: MutableMapping[str, str] | None = None) -> dict[str, str]:
-    """Let idle OpenMP threads sleep (``OMP_WAIT_POLICY=PASSIVE``) unless the user chose.
+    """On a busy machine, let idle OpenMP threads sleep (``OMP_WAIT_POLICY=PASSIVE``),
+    unless the user chose.
 
     Parameters
     ----------
@@ -54,13 +61,19 @@ def apply_wait_policy(environ: MutableMapping[str, str] | None = None) -> dict[s
     Returns
     -------
     dict
-        The variables this call set (empty when the user set any of
-        :data:`WAIT_VARIABLES`, or when ``REACHBENCH_WAIT_POLICY=0``).
+        The variables this call set: empty when the user set any of :data:`WAIT_VARIABLES`,
+        when ``REACHBENCH_WAIT_POLICY=0``, or when every core of the affinity is free now
+        (:func:`busy_cores`; ``REACHBENCH_WAIT_POLICY=passive`` sets it regardless).
     """
     global _late
     env = os.environ if environ is None else environ
-    if env.get("REACHBENCH_WAIT_POLICY") == "0" or any(k in env for k in WAIT_VARIABLES):
+    mode = env.get("REACHBENCH_WAIT_POLICY", "auto")
+    if mode == "0" or any(k in env for k in WAIT_VARIABLES):
         return {}
+    if mode != "passive":  # auto: sleep only where another job holds a core now
+        cores = affinity()
+        if free_cores(cores, busy_cores()) >= cores:
+            return {}
     for key, value in WAIT_POLICY.items():
         env.setdefault(key, value)
     if environ is None and ("torch" in sys.modules or "numba" in sys.modules):
@@ -83,6 +96,51 @@ def load_average() -> float:
         return float(os.getloadavg()[0])
     except (AttributeError, OSError):
         return 0.0
+
+
+def _cpu_jiffies(cpus) -> dict[int, tuple[int, int]]:
+    """``{cpu: (idle, total)}`` jiffies of the CPUs in ``cpus``, from ``/proc/stat``."""
+    out = {}
+    with open("/proc/stat") as fh:
+        for line in fh:
+            if line.startswith("cpu") and line[3:4].isdigit():
+                name, *fields = line.split()
+                cpu = int(name[3:])
+                if cpu in cpus:
+                    # user nice system idle iowait irq softirq steal: a VM's steal is busy
+                    vals = [int(v) for v in fields[:8]]
+                    out[cpu] = (vals[3] + vals[4], sum(vals))
+    return out
+
+
+def busy_cores(window: float = 0.25) -> float:
+    """How many of this process's CPUs other work keeps busy now.
+
+    Parameters
+    ----------
+    window : float
+        Seconds between the two reads of ``/proc/stat``; this process sleeps in between, so
+        what is busy is somebody else (a 100 Hz tick: 25 ticks a CPU).
+
+    Returns
+    -------
+    float
+        The busy share summed over the affinity's CPUs; the 1-minute load average where
+        ``/proc/stat`` cannot be read (macOS, Windows).
+    """
+    try:
+        cpus = os.sched_getaffinity(0)
+        before = _cpu_jiffies(cpus)
+        time.sleep(window)
+        after = _cpu_jiffies(cpus)
+    except (AttributeError, OSError, ValueError):
+        return load_average()
+    busy = 0.0
+    for cpu, (idle, total) in after.items():
+        idle0, total0 = before.get(cpu, (idle, total))
+        if total > total0:
+            busy += 1.0 - (idle - idle0) / (total - total0)
+    return busy if after else load_average()
 
 
 def free_cores(cores: int, load: float) -> int:
@@ -146,7 +204,7 @@ def choose(requested: int | None = None, *, cores: int | None = None,
     requested : int, optional
         ``--threads``; ``None``: ``OMP_NUM_THREADS`` when set, else the free cores.
     cores, load : optional
-        The affinity count and load average (measured when not given).
+        The affinity count and the busy cores (:func:`busy_cores`; measured when not given).
 
     Returns
     -------
@@ -156,7 +214,7 @@ def choose(requested: int | None = None, *, cores: int | None = None,
     """
     global _current, _auto
     cores = affinity() if cores is None else int(cores)
-    load = load_average() if load is None else float(load)
+    load = busy_cores() if load is None else float(load)
     free = free_cores(cores, load)
     source = "--threads"
     if requested is None:

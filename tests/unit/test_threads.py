@@ -28,6 +28,7 @@ def _fresh(monkeypatch):
 def fake(monkeypatch, cores: int, load: float) -> None:
     monkeypatch.setattr(os, "sched_getaffinity", lambda pid: set(range(cores)), raising=False)
     monkeypatch.setattr(os, "getloadavg", lambda: (load, load, load))
+    monkeypatch.setattr(policy, "busy_cores", lambda window=0.25: load)
 
 
 @pytest.mark.parametrize("cores, load, free", [(2, 1.08, 1), (2, 0.3, 2), (2, 0.6, 1),
@@ -88,7 +89,8 @@ def test_a_run_with_threads_leaves_the_auto_count_for_calls_without(monkeypatch)
     assert policy.threads(None) == 3
 
 
-def test_the_wait_policy_is_set_only_where_the_user_set_none():
+def test_the_wait_policy_is_set_only_where_the_user_set_none(monkeypatch):
+    fake(monkeypatch, cores=2, load=1.0)  # one of two cores busy
     env = {}
     assert policy.apply_wait_policy(env) == policy.WAIT_POLICY
     assert env == {"OMP_WAIT_POLICY": "PASSIVE", "KMP_BLOCKTIME": "0"}
@@ -96,6 +98,25 @@ def test_the_wait_policy_is_set_only_where_the_user_set_none():
                  {"KMP_BLOCKTIME": "200"}, {"REACHBENCH_WAIT_POLICY": "0"}):
         env = dict(mine)
         assert policy.apply_wait_policy(env) == {} and env == mine
+
+
+def test_an_idle_machine_keeps_the_spinning_wait_unless_passive_is_asked(monkeypatch):
+    fake(monkeypatch, cores=2, load=0.3)  # measured: PASSIVE cost the idle grid solve 1.32x
+    env = {}
+    assert policy.apply_wait_policy(env) == {} and env == {}
+    env = {"REACHBENCH_WAIT_POLICY": "passive"}
+    assert policy.apply_wait_policy(env) == policy.WAIT_POLICY
+    assert env["OMP_WAIT_POLICY"] == "PASSIVE"
+
+
+def test_busy_cores_reads_what_others_use_from_proc_stat(monkeypatch):
+    monkeypatch.undo()  # the real function, a fake /proc/stat
+    reads = iter([{0: (100, 200), 1: (50, 200)}, {0: (125, 225), 1: (50, 225)}])
+    monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {0, 1}, raising=False)
+    monkeypatch.setattr(policy, "_cpu_jiffies", lambda cpus: next(reads))
+    monkeypatch.setattr(policy.time, "sleep", lambda s: None)
+    # cpu0 idle for all 25 ticks, cpu1 busy for all 25: one core busy
+    assert policy.busy_cores() == pytest.approx(1.0)
 
 
 def test_the_cli_sets_the_wait_policy_before_anything_else(monkeypatch):
@@ -115,6 +136,7 @@ def test_import_reachbench_api_sets_it_before_torch_and_import_reachbench_does_n
             "'torch' in sys.modules or 'numba' in sys.modules)")
     env = {k: v for k, v in os.environ.items() if k not in policy.WAIT_VARIABLES}
     env["PYTHONPATH"] = str(ROOT)
+    env["REACHBENCH_WAIT_POLICY"] = "passive"  # whatever this machine's load is now
     out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
                          check=True).stdout.split()
     assert out == ["None", "PASSIVE", "False"]
