@@ -22,5 +22,4 @@ def _quiet_machine(monkeypatch):
     # machine runs. Tests of that policy fake the load themselves.
     from reachbench.core import threads
 
-    monkeypatch.setattr(os, "getloadavg", lambda: (0.0, 0.0, 0.0))
     monkeypatch.setattr(threads, "busy_cores", lambda window=0.25: 0.0)

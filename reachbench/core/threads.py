@@ -47,6 +47,12 @@ AUTO_TEXT = ("auto: $OMP_NUM_THREADS, else the free cores (CPU affinity minus th
 _current: ThreadChoice | None = None
 _auto: int | None = None  # the free cores as the run's start found them
 _late = False  # the policy was set after torch or numba had loaded: not in force there
+#: ``(monotonic time, busy cores)`` :func:`apply_wait_policy` measured as the process
+#: started, taken by the next :func:`choose` within :data:`START_REUSE_S` (a command line
+#: run starts a moment later: no second quarter-second wait; an API call minutes after the
+#: import measures afresh).
+_at_start: tuple[float, float] | None = None
+START_REUSE_S = 5.0
 
 
 def apply_wait_policy(environ: MutableMapping[str, str] | None = None) -> dict[str, str]:
@@ -65,14 +71,16 @@ def apply_wait_policy(environ: MutableMapping[str, str] | None = None) -> dict[s
         when ``REACHBENCH_WAIT_POLICY=0``, or when every core of the affinity is free now
         (:func:`busy_cores`; ``REACHBENCH_WAIT_POLICY=passive`` sets it regardless).
     """
-    global _late
+    global _late, _at_start
     env = os.environ if environ is None else environ
     mode = env.get("REACHBENCH_WAIT_POLICY", "auto")
     if mode == "0" or any(k in env for k in WAIT_VARIABLES):
         return {}
     if mode != "passive":  # auto: sleep only where another job holds a core now
-        cores = affinity()
-        if free_cores(cores, busy_cores()) >= cores:
+        cores, busy = affinity(), busy_cores()
+        if environ is None:
+            _at_start = (time.monotonic(), busy)
+        if free_cores(cores, busy) >= cores:
             return {}
     for key, value in WAIT_POLICY.items():
         env.setdefault(key, value)
@@ -212,9 +220,13 @@ def choose(requested: int | None = None, *, cores: int | None = None,
         Logged at DEBUG (a run notes it); a WARNING when more threads are asked than
         cores are free.
     """
-    global _current, _auto
+    global _current, _auto, _at_start
     cores = affinity() if cores is None else int(cores)
-    load = busy_cores() if load is None else float(load)
+    fresh = _at_start is not None and time.monotonic() - _at_start[0] <= START_REUSE_S
+    if load is None:
+        load = _at_start[1] if fresh else busy_cores()
+    _at_start = None
+    load = float(load)
     free = free_cores(cores, load)
     source = "--threads"
     if requested is None:

@@ -21,6 +21,7 @@ def _fresh(monkeypatch):
     """No earlier choice, no OMP_NUM_THREADS, and a machine of 8 cores at load 0 unless faked."""
     monkeypatch.setattr(policy, "_current", None)
     monkeypatch.setattr(policy, "_auto", None)
+    monkeypatch.setattr(policy, "_at_start", None)
     monkeypatch.delenv("OMP_NUM_THREADS", raising=False)
     fake(monkeypatch, cores=8, load=0.0)
 
@@ -107,6 +108,18 @@ def test_an_idle_machine_keeps_the_spinning_wait_unless_passive_is_asked(monkeyp
     env = {"REACHBENCH_WAIT_POLICY": "passive"}
     assert policy.apply_wait_policy(env) == policy.WAIT_POLICY
     assert env["OMP_WAIT_POLICY"] == "PASSIVE"
+
+
+def test_a_run_takes_the_measurement_of_its_start_once(monkeypatch):
+    calls = []
+    monkeypatch.setattr(policy, "busy_cores", lambda window=0.25: calls.append(1) or 1.0)
+    monkeypatch.setattr(policy, "affinity", lambda: 2)
+    monkeypatch.setattr(os, "environ", {})
+    monkeypatch.setattr(policy, "_late", False)  # torch has loaded here: keep that to this test
+    policy.apply_wait_policy()  # the command line's start: one core busy, PASSIVE
+    assert policy.choose(None).threads == 1 and len(calls) == 1  # the same reading
+    policy.choose(None)  # a later run measures afresh
+    assert len(calls) == 2
 
 
 def test_busy_cores_reads_what_others_use_from_proc_stat(monkeypatch):
