@@ -37,6 +37,7 @@ from typing import Any
 import torch
 
 from reachbench.core.errors import UsageError
+from reachbench.core.hashing import file_sha256
 from reachbench.core.io import atomic_open, write_json
 
 CHECKPOINT = "checkpoint.pt"
@@ -62,12 +63,6 @@ class DamagedFile(UsageError):
 def sha256_bytes(data: bytes) -> str:
     """The sha256 of ``data`` (hex)."""
     return hashlib.sha256(data).hexdigest()
-
-
-def file_sha256(path: str | os.PathLike) -> str:
-    """The sha256 of the file at ``path`` (hex)."""
-    with open(path, "rb") as fh:
-        return hashlib.file_digest(fh, "sha256").hexdigest()
 
 
 def _torch_bytes(obj: Any) -> bytes:

@@ -12,12 +12,13 @@ from, so an edited file is read again.
 
 from __future__ import annotations
 
-import hashlib
 import os
 from collections import OrderedDict
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any, NamedTuple
+
+from reachbench.core.hashing import file_sha256
 
 from .checkpoint import CONFIG
 from .deepreach.folder import (CHECKPOINTS, OPTIONS_FILE, RunFolder, epoch_file,
@@ -176,8 +177,7 @@ def _fingerprint(path: Path) -> tuple:
         stat = path.stat()
         if not path.is_file():
             return (str(path), None)
-        with open(path, "rb") as fh:
-            sha = hashlib.file_digest(fh, "sha256").hexdigest()
+        sha = file_sha256(path)
     except OSError:
         return (str(path), None)
     return (str(path), stat.st_size, stat.st_mtime_ns, sha)

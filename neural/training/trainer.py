@@ -33,11 +33,12 @@ from typing import Any
 import torch
 
 from reachbench.core.errors import TrainingDiverged, UsageError
+from reachbench.core.hashing import file_sha256
 from reachbench.core.io import atomic_open
 
 from ..network import fused
 from ..io.checkpoint import (CHECKPOINT, CONFIG, LOG, LOG_HASH, DamagedFile, append_log,
-                         file_sha256, load_checkpoint, logged_rows, save_checkpoint,
+                         load_checkpoint, logged_rows, save_checkpoint,
                          save_model, sha256_bytes, start_log)
 from .config import TrainingConfig
 from ..device import keep_freed_memory, resolve_device, torch_threads

@@ -23,6 +23,12 @@ def digest(obj: Any) -> str:
     return hashlib.sha256(canonical_json(obj).encode()).hexdigest()
 
 
+def file_sha256(path: str | os.PathLike) -> str:
+    """The sha256 of the file at ``path`` (hex), read in chunks."""
+    with open(path, "rb") as fh:
+        return hashlib.file_digest(fh, "sha256").hexdigest()
+
+
 def source_hash(paths: Iterable[str | os.PathLike]) -> str:
     """sha256 over the contents of source files (sorted by name)."""
     h = hashlib.sha256()

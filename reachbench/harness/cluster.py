@@ -13,13 +13,13 @@ without it.
 
 from __future__ import annotations
 
-import hashlib
 import importlib.util
 import logging
 import os
 from typing import Any
 
 from reachbench.core.errors import UsageError
+from reachbench.core.hashing import file_sha256
 
 INSTALL = "pip install 'reachbench[sweeps]'"
 #: More local workers than this is a typo, not a machine.
@@ -106,8 +106,7 @@ def file_digest(path: str) -> str | None:
     """The sha256 of the file at ``path`` in this process (``None``: no such file); what
     each worker of a cluster answers for :func:`check_file_on_workers`."""
     try:
-        with open(path, "rb") as fh:
-            return hashlib.sha256(fh.read()).hexdigest()
+        return file_sha256(path)
     except OSError:
         return None
 
