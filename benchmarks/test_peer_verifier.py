@@ -15,8 +15,7 @@ verification against the peer verifier, DeepReach's own loop, on the same states
 The model is the published 9-D run folder (``../shared/models/deepreach-verification/
 multivehiclecollisionavoidtube``, or the folder ``$DEEPREACH_RUN`` names), else a synthetic
 Dubins3D 3 x 512 run folder (the cost does not depend on the weights). ``--size small``
-(the default; A's benchmarks/conftest.py defines the option, and without it this file
-reads the default): 300 states, T = 0.25; ``--size paper``: 5,000 uniform states of the
+(the default; benchmarks/conftest.py's option): 300 states, T = 0.25; ``--size paper``: 5,000 uniform states of the
 9-D model, T = 1, dt 0.0025 (the issue's measurement)::
 
     OMP_NUM_THREADS=1 pytest benchmarks/test_peer_verifier.py --benchmark-enable -p no:cacheprovider
@@ -46,20 +45,18 @@ SIZES = {"small": {"states": 300, "horizon": 0.25, "step_states": 4096},
 DT = 0.0025
 
 
-def _size(request) -> dict:
-    """``--size`` (A's conftest option; ``small`` where it is not defined)."""
-    name = request.config.getoption("--size", default="small")
-    if name not in SIZES:
-        raise pytest.UsageError(f"--size {name!r}: choose small or paper")
-    return {"name": name, **SIZES[name]}
+@pytest.fixture(scope="session")
+def sized(size) -> dict:
+    """This suite's numbers for ``--size`` (benchmarks/conftest.py's ``size``)."""
+    return {"name": size, **SIZES[size]}
 
 
 @pytest.fixture(scope="module")
-def run_folder(request, tmp_path_factory) -> Path:
+def run_folder(sized, tmp_path_factory) -> Path:
     """At the paper size the published 9-D run folder (when it is there), else a synthetic
     3 x 512 Dubins3D one: always at the small size, so that CI's compare against the committed
     baseline holds the same model whether or not ``../shared`` exists."""
-    if _size(request)["name"] == "paper" and RUN_9D.is_dir():
+    if sized["name"] == "paper" and RUN_9D.is_dir():
         return RUN_9D
     return deepreach_loop.synthetic_run_folder(tmp_path_factory.mktemp("run") / "dubins3d")
 
@@ -93,10 +90,10 @@ def _best(fn, repeats: int) -> tuple[float, float]:
 
 
 @pytest.mark.parametrize("threads", [1, 2])
-def test_rollout_step(benchmark, request, loaded, threads):
+def test_rollout_step(benchmark, sized, loaded, threads):
     from neural.inference import NeuralValue
 
-    size = _size(request)
+    size = sized
     system, model, shapes = loaded
     n = size["step_states"]
     x = np.random.default_rng(0).uniform(system.domain.lo, system.domain.hi,
@@ -128,13 +125,13 @@ def test_rollout_step(benchmark, request, loaded, threads):
     assert np.isfinite(step_wall) and step_wall > 0
 
 
-def test_verification_against_the_peer(benchmark, request, run_folder, loaded):
+def test_verification_against_the_peer(benchmark, sized, run_folder, loaded):
     from neural.inference import NeuralValue
     from reachbench.evaluation.rollouts.query import AsIs
     from reachbench.evaluation.rollouts.sampling import marked, sample_uniform
     from reachbench.evaluation.rollouts.simulation import simulate
 
-    size = _size(request)
+    size = sized
     system, model, shapes = loaded
     horizon = size["horizon"]
     before = torch.get_num_threads()
